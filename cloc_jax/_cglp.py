@@ -24,12 +24,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._hosidf import hosidf_unchecked
+from ._hosidf import HosidfChain, evaluate_hosidf
 from ._lti import LTI, first_order
 from ._pytree import pytree_dataclass
 from ._reset_element import ResetElement, fore
-from ._validate import as_float_array, check_int, check_positive, check_range
+from ._validate import as_float_array, check_positive, check_range, is_concrete
 
 __all__ = ["CgLp", "cglp", "default_kappa", "cglp_hosidf", "reset_phase"]
 
@@ -55,7 +56,9 @@ def default_kappa(gamma):
     """
     check_range("gamma", gamma, -1.0, 1.0, lo_open=True)
     g = as_float_array("gamma", gamma)
-    return jnp.sqrt(1.0 + (4.0 * (1.0 - g) / (jnp.pi * (1.0 + g))) ** 2)
+    xp = np if is_concrete(g) else jnp  # numpy for a concrete gamma: no eager kernels to compile
+    g = xp.asarray(g)
+    return jnp.asarray(xp.sqrt(1.0 + (4.0 * (1.0 - g) / (xp.pi * (1.0 + g))) ** 2), jnp.float64)
 
 
 @pytree_dataclass
@@ -90,7 +93,30 @@ class CgLp:
 
     @property
     def lead(self) -> LTI:
-        return first_order(self.kappa * self.omega_r, self.omega_f)
+        xp = np if is_concrete((self.kappa, self.omega_r)) else jnp
+        return first_order(xp.asarray(self.kappa) * xp.asarray(self.omega_r), self.omega_f)
+
+    def hosidf(self, omega, n: int = 1):
+        """n-th HOSIDF ``H_n^FORE(omega, angle SF(j omega)) D(j n omega)``, complex128
+        (:func:`cglp_hosidf`).
+
+        Parameters
+        ----------
+        omega : array_like
+            Input frequency in rad/s, > 0.
+        n : int
+            Harmonic number (static), >= 1.
+
+        Returns
+        -------
+        jax.Array
+            The shape of ``omega``.
+        """
+        return evaluate_hosidf("cglp_hosidf", self.hosidf_chain(), omega, n)
+
+    def hosidf_chain(self) -> HosidfChain:
+        """FORE, its shaping filter and the lead after it (:class:`cloc_jax._hosidf.HosidfChain`)."""
+        return HosidfChain(self.reset_element, self.shaping, None, (self.lead,), None)
 
     def __repr__(self) -> str:
         shaped = "shaped" if self.shaping is not None else "conventional"
@@ -156,16 +182,10 @@ def reset_phase(shaping: LTI | None, omega):
     return jnp.angle(shaping.frequency_response(omega))
 
 
-def _cglp_hosidf_unchecked(c: CgLp, omega, n: int):
-    phi = reset_phase(c.shaping, omega)
-    return hosidf_unchecked(c.reset_element, omega, n, phi) * c.lead.frequency_response(n * omega)
-
-
-_cglp_hosidf_compiled = jax.jit(_cglp_hosidf_unchecked, static_argnums=2)
-
-
 def cglp_hosidf(c: CgLp, omega, n: int = 1):
     """n-th HOSIDF of the CgLp: ``H_n^FORE(omega, angle SF(j omega)) D(j n omega)``.
+
+    The same as ``c.hosidf(omega, n)``.
 
     Parameters
     ----------
@@ -180,7 +200,4 @@ def cglp_hosidf(c: CgLp, omega, n: int = 1):
     jax.Array
         complex128, the shape of ``omega``.
     """
-    n = check_int("n", n, minimum=1)
-    check_positive("omega", omega, unit="rad/s")
-    omega = as_float_array("omega", omega)
-    return _cglp_hosidf_compiled(c, omega, n)
+    return c.hosidf(omega, n)

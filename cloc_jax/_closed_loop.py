@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._loop import Loop
-from ._lti import LTI, gain
+from ._lti import LTI
 from ._pytree import pytree_dataclass, static
-from ._reset_element import base_linear_system
+from ._validate import is_concrete
 
 __all__ = ["ClosedLoop", "closed_loop"]
 
@@ -77,30 +78,62 @@ def closed_loop(loop: Loop) -> ClosedLoop:
     ClosedLoop
         ``A, B, C, D, J`` and the state slices of the reset element and the plant.
     """
-    return _closed_loop_compiled(loop)
+    if is_concrete(loop):
+        # The same arithmetic in numpy (placements, products and sums only: bit-identical), then
+        # one conversion: a concrete loop costs no compilation (the jnp assembly compiles for
+        # seconds per loop structure); traced loops keep the differentiable jnp assembly.
+        cl = _closed_loop(jax.tree_util.tree_map(np.asarray, loop), np)
+        return ClosedLoop(*(jnp.asarray(m, jnp.float64) for m in (cl.A, cl.B, cl.C, cl.D, cl.J)),
+                          cl.reset_slice, cl.plant_slice)
+    return _closed_loop(loop, jnp)
 
 
-def _closed_loop(loop: Loop) -> ClosedLoop:
-    mid = base_linear_system(loop.reset) if loop.is_reset else gain(1.0)
-    plant = LTI(loop.plant.A, loop.plant.B, loop.plant.C, loop.plant.D, jnp.zeros(()))
-    stages = [("v", loop.pre), ("u_r", mid), (None, loop.post), ("u", gain(loop.kp)), ("y", plant)]
+def _add(xp, m, idx, v):
+    """``m[idx] += v`` out of place, in either array module."""
+    if xp is np:
+        m = m.copy()
+        m[idx] += v
+        return m
+    return m.at[idx].add(v)
+
+
+def _set(xp, m, idx, v):
+    """``m[idx] = v`` out of place, in either array module."""
+    if xp is np:
+        m = m.copy()
+        m[idx] = v
+        return m
+    return m.at[idx].set(v)
+
+
+def _closed_loop(loop: Loop, xp) -> ClosedLoop:
+    """:func:`closed_loop` in array module ``xp`` (numpy for concrete loops, jax.numpy under a trace)."""
+    if loop.is_reset:
+        r = loop.reset
+        mid = LTI(r.A, r.B, r.C, r.D, xp.zeros(()))  # the BLS (cloc_jax.base_linear_system)
+    else:
+        mid = LTI(xp.zeros((0, 0)), xp.zeros((0, 1)), xp.zeros((1, 0)), xp.ones((1, 1)), xp.zeros(()))  # unit gain
+    kp = LTI(xp.zeros((0, 0)), xp.zeros((0, 1)), xp.zeros((1, 0)), xp.reshape(xp.asarray(loop.kp, float), (1, 1)),
+             xp.zeros(()))
+    plant = LTI(loop.plant.A, loop.plant.B, loop.plant.C, loop.plant.D, xp.zeros(()))
+    stages = [("v", loop.pre), ("u_r", mid), (None, loop.post), ("u", kp), ("y", plant)]
     sizes = [s.n_states for _, s in stages]
     n = sum(sizes)
     offsets = [sum(sizes[:i]) for i in range(len(sizes))]
     # Open loop in terms of (x, e): x' = Ax x + Be e; signal s = cs x + ds e.
-    Ax = jnp.zeros((n, n))
-    Be = jnp.zeros((n,))
-    c_sig, d_sig = jnp.zeros((n,)), jnp.asarray(1.0)  # the signal e itself
+    Ax = xp.zeros((n, n))
+    Be = xp.zeros((n,))
+    c_sig, d_sig = xp.zeros((n,)), xp.asarray(1.0)  # the signal e itself
     rows = {"e": (c_sig, d_sig)}
     for (name, blk), off, k in zip(stages, offsets, sizes):
         sl = slice(off, off + k)
         if k:
-            Ax = Ax.at[sl, sl].add(blk.A)
-            Ax = Ax.at[sl, :].add(jnp.outer(blk.B[:, 0], c_sig))
-            Be = Be.at[sl].add(blk.B[:, 0] * d_sig)
+            Ax = _add(xp, Ax, (sl, sl), blk.A)
+            Ax = _add(xp, Ax, (sl, slice(None)), xp.outer(blk.B[:, 0], c_sig))
+            Be = _add(xp, Be, sl, blk.B[:, 0] * d_sig)
         c_new = blk.D[0, 0] * c_sig
         if k:
-            c_new = c_new.at[sl].add(blk.C[0])
+            c_new = _add(xp, c_new, sl, blk.C[0])
         d_sig = blk.D[0, 0] * d_sig
         c_sig = c_new
         if name is not None:
@@ -108,7 +141,7 @@ def _closed_loop(loop: Loop) -> ClosedLoop:
     cy, dy = rows["y"]
     # Close e = r - y = r - cy x - dy e  =>  e = (r - cy x) / (1 + dy).
     inv = 1.0 / (1.0 + dy)
-    A = Ax - jnp.outer(Be, cy) * inv
+    A = Ax - xp.outer(Be, cy) * inv
     B = Be * inv
 
     def closed_row(c, d):
@@ -120,26 +153,21 @@ def _closed_loop(loop: Loop) -> ClosedLoop:
     if loop.is_reset and loop.shaping is not None:
         sf = loop.shaping
         m = sf.n_states
-        A = jnp.block([[A, jnp.zeros((n, m))], [jnp.outer(sf.B[:, 0], cv), sf.A]])
-        B = jnp.concatenate([B, sf.B[:, 0] * dv])
-        pad = lambda c: jnp.concatenate([c, jnp.zeros((m,))])  # noqa: E731
+        A = xp.block([[A, xp.zeros((n, m))], [xp.outer(sf.B[:, 0], cv), sf.A]])
+        B = xp.concatenate([B, sf.B[:, 0] * dv])
+        pad = lambda c: xp.concatenate([c, xp.zeros((m,))])  # noqa: E731
         closed = {k: (pad(c), d) for k, (c, d) in closed.items()}
         cv_full = pad(cv)
-        rl = (sf.D[0, 0] * cv_full + jnp.concatenate([jnp.zeros((n,)), sf.C[0]]), sf.D[0, 0] * dv)
+        rl = (sf.D[0, 0] * cv_full + xp.concatenate([xp.zeros((n,)), sf.C[0]]), sf.D[0, 0] * dv)
         closed["rl"] = rl
         n_total = n + m
     else:
         closed["rl"] = closed["v"]
         n_total = n
-    J = jnp.eye(n_total)
+    J = xp.eye(n_total)
     r0, r1 = offsets[1], offsets[1] + sizes[1]
     if loop.is_reset:
-        J = J.at[r0:r1, r0:r1].set(loop.reset.A_rho)
-    C = jnp.stack([closed[s][0] for s in SIGNALS])
-    D = jnp.stack([jnp.asarray(closed[s][1], jnp.float64) for s in SIGNALS])
+        J = _set(xp, J, (slice(r0, r1), slice(r0, r1)), loop.reset.A_rho)
+    C = xp.stack([closed[s][0] for s in SIGNALS])
+    D = xp.stack([xp.asarray(closed[s][1], xp.float64) for s in SIGNALS])
     return ClosedLoop(A, B, C, D, J, (r0, r1), (offsets[4], offsets[4] + sizes[4]))
-
-
-# one compiled program per loop structure (op-by-op assembly compiles dozens of small kernels);
-# inlined when called inside a trace
-_closed_loop_compiled = jax.jit(_closed_loop)

@@ -1,8 +1,8 @@
 """Closed-loop HOSIDFs: higher-order sinusoidal-input sensitivity functions of a reset loop.
 
 Source: van Eijk, Kostic, HosseinNia, "Frequency response analysis of general zero-crossing
-reset control systems", IEEE Control Systems Letters 2025 (Lur'e form below, as quoted in
-issue 7; the paper itself was not at hand, so no equation numbers), and the closed-loop
+reset control systems", IEEE Control Systems Letters 2025 (the Lur'e form below, cited without
+equation numbers: every line is re-derived below for this library's conventions), and the closed-loop
 HOSIDFs of Zhang, Kaczmarek, HosseinNia (arXiv:2206.00523, arXiv:2412.13086), whose form
 ``S_n = -L_n S_bl(j n omega) |S_1| e^{j n angle S_1}`` (``L_n`` the open-loop HOSIDF, ``S_bl`` the
 base linear sensitivity) follows from the one below and is checked in the tests.
@@ -25,7 +25,7 @@ the plant input), the reset element's input ``v`` and output ``u_r``, the perfor
 Formulas (van Eijk et al. 2025; each line is re-derived below for this library's conventions):
 
     S1_wy = G_wy / (1 - G_uy H_1)                                   first harmonic of v
-    S1_wz = G_wz + G_uz H_1 S1_wy                                   first harmonic of z
+    S1_wz = G_wz + G_uz H_1 S1_wy  = G_wz / (1 - G_uy H_1)          first harmonic of z
     D_n   = H_n S1_wy e^{j (n - 1) angle S1_wy} / (1 - G_uy(n w) R_bl(n w))   odd n >= 3
     Sn_wy = G_uy(n w) D_n,   Sn_wz = G_uz(n w) D_n,                 even n: 0
 
@@ -33,7 +33,10 @@ with ``H_n = hosidf(R, omega, n, phi)`` at ``phi = angle SF(j omega)`` (the clos
 :mod:`cloc_jax._hosidf`, evaluated for all n at once), ``R_bl`` the reset element's base linear
 system, ``G(n w)`` short for ``G(j n omega)``. The input disturbance acts as the reference
 ``r' = -P d`` (homogeneity, time invariance): ``PS_n = -S_n |P| e^{j n angle(-P)}`` exactly, for
-the prediction and for the true steady state alike.
+the prediction and for the true steady state alike. ``S1_wz`` is computed in its second form,
+equal to the first because ``G_uz G_wy = G_uy G_wz`` for both inputs: the first subtracts two
+terms of size ~1 where ``|L_1| >> 1`` and loses ``log10 |L_1|`` digits (5 at 1 Hz for the paper's
+CLOC).
 
 Convention (that of :func:`cloc_jax.hosidf`): the input is ``w = sin(omega t)``; a harmonic
 written ``|X| sin(n omega t + angle X)`` has phasor ``X``. A linear block maps phasors by
@@ -89,13 +92,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cglp import reset_phase
 from ._expm import expm
+from ._linalg import solve as _solve
 from ._loop import Loop
+from ._lti import evaluate_many
 from ._nonlinearity import nonlinearity_measure
-from ._pytree import pytree_dataclass, static
+from ._pytree import pytree_dataclass, static, strong_leaves
 from ._reset_element import base_linear_system
-from ._validate import as_float_array, check_int, check_positive, require_x64
+from ._validate import as_float_array, check_int, check_positive, is_concrete, require_x64
 
 #: ``trusted`` needs ``rl_distortion`` at most this (measured: the exact reset signal had four
 #: crossings where the prediction's had two only at distortions 0.104 .. 0.57; the largest
@@ -213,16 +217,15 @@ class ClosedLoopHOSIDF:
 
 
 def _blocks(loop: Loop, s):
-    """pre, La = kp post P, P, R_bl, SF at complex frequencies ``s`` (any shape)."""
-    pre = loop.pre(s)
-    plant = loop.plant(s)
-    la = loop.kp * loop.post(s) * plant
+    """pre, La = kp post P, P, R_bl, SF at complex frequencies ``s`` (any shape), in one solve."""
+    blocks = [loop.pre, loop.post, loop.plant]
     if loop.is_reset:
-        rbl = base_linear_system(loop.reset)(s)
-    else:
-        rbl = jnp.ones_like(s)
-    sf = loop.shaping(s) if (loop.is_reset and loop.shaping is not None) else jnp.ones_like(s)
-    return pre, la, plant, rbl, sf
+        blocks.append(base_linear_system(loop.reset))
+        if loop.shaping is not None:
+            blocks.append(loop.shaping)
+    values = evaluate_many([(b, s) for b in blocks]) + [jnp.ones_like(s)] * (5 - len(blocks))
+    pre, post, plant, rbl, sf = values
+    return pre, loop.kp * post * plant, plant, rbl, sf
 
 
 def _hosidf_odd(element, omega, phi, n_max: int):
@@ -236,13 +239,13 @@ def _hosidf_odd(element, omega, phi, n_max: int):
     eye = jnp.eye(k)
     ns = jnp.arange(1, n_max + 1, dtype=jnp.float64)
 
-    def one(w, p):
-        P1 = jnp.linalg.solve(1j * w * eye - A, B.astype(jnp.complex128))  # particular solution
+    def one(w, p):  # plain-jnp solves: batched LAPACK calls can deadlock XLA:CPU (cloc_jax._linalg)
+        P1 = _solve(1j * w * eye - A, B.astype(jnp.complex128))  # particular solution
         xp0 = jnp.imag(P1 * jnp.exp(-1j * p))
         E = expm(A * (jnp.pi / w))
-        z0 = -jnp.linalg.solve(eye + Ar @ E, (eye - Ar) @ xp0)  # z(t0+), Delta_rho^{-1}
+        z0 = -_solve(eye + Ar @ E, (eye - Ar) @ xp0)  # z(t0+), Delta_rho^{-1}
         rhs = ((eye + E) @ z0).astype(jnp.complex128)[:, 0]
-        Pn = jax.vmap(lambda n: jnp.linalg.solve(1j * n * w * eye - A, rhs))(ns)  # (n_max, k)
+        Pn = _solve(1j * ns[:, None, None] * w * eye - A, jnp.broadcast_to(rhs, (n_max, k)))  # (n_max, k)
         h = 2j * (w / jnp.pi) * jnp.exp(1j * ns * p) * (Pn @ C[0])
         h = h.at[0].add((C @ P1)[0, 0] + D[0, 0])
         return jnp.where(ns % 2 == 1, h, 0.0)
@@ -265,30 +268,40 @@ def _count_crossings(harm, n_grid: int):
     return jnp.sum(pos != jnp.roll(pos, 1, axis=-1), axis=-1)
 
 
+def _integer_powers(x, k):
+    """``x ** k[j]`` for static non-negative integers ``k``, shape ``x.shape + (len(k),)``.
+
+    The squarings and products of ``lax.integer_pow`` (lowest bit first), vectorised over the
+    exponents: one set of array operations instead of one power per harmonic (compile time)."""
+    k = np.asarray(k)
+    acc = jnp.ones(x.shape + k.shape, x.dtype)
+    sq = x[..., None]
+    for bit in range(int(k.max()).bit_length()):
+        acc = jnp.where((k >> bit) & 1 == 1, acc * sq, acc)
+        sq = sq * sq
+    return acc
+
+
 def _lure(is_reset: bool, n_max: int, H, pre, la, plant, rbl, which: str):
-    """Harmonics (v, z) for one input: the formulas of the module docstring."""
+    """Harmonics (v, z) for one input: the formulas of the module docstring, all n at once."""
     pre1, p1 = pre[..., 0], plant[..., 0]
     guy = -pre * la  # G_uy(j n w), all n
     if which == "r":
         gwy, gwz, guz = pre1, jnp.ones_like(pre1), -la
     else:
         gwy, gwz, guz = -pre1 * p1, p1, la
-    h1 = H[0]
-    s1 = gwy / (1.0 - guy[..., 0] * h1)  # S1_wy (van Eijk et al. 2025)
-    z1 = gwz + guz[..., 0] * h1 * s1  # S1_wz
-    v_list, z_list = [s1], [z1]
+    h1 = H[..., 0]
+    den = 1.0 - guy[..., 0] * h1
+    s1 = gwy / den  # S1_wy (van Eijk et al. 2025)
+    z1 = gwz / den  # S1_wz = G_wz + G_uz H_1 S1_wy, in the form without cancellation (docstring)
     mag = jnp.abs(s1)
     unit = s1 / jnp.where(mag > 0, mag, 1.0)  # e^{j angle S1_wy}
-    for n in range(2, n_max + 1):
-        if n % 2 == 0 or not is_reset:
-            v_list.append(jnp.zeros_like(s1))
-            z_list.append(jnp.zeros_like(s1))
-            continue
-        k = n - 1
-        d = H[k] * s1 * unit ** (n - 1) / (1.0 - guy[..., k] * rbl[..., k])  # D_n
-        v_list.append(guy[..., k] * d)  # Sn_wy
-        z_list.append(guz[..., k] * d)  # Sn_wz
-    return jnp.stack(v_list, -1), jnp.stack(z_list, -1)
+    n = np.arange(1, n_max + 1)
+    d = H * s1[..., None] * _integer_powers(unit, n - 1) / (1.0 - guy * rbl)  # D_n
+    higher = (n % 2 == 1) & (n >= 3) & is_reset  # even harmonics vanish, a linear loop has none
+    v = jnp.where(higher, guy * d, 0.0).at[..., 0].set(s1)  # Sn_wy
+    z = jnp.where(higher, guz * d, 0.0).at[..., 0].set(z1)  # Sn_wz
+    return v, z
 
 
 def closed_loop_hosidf_unchecked(loop: Loop, omega, n_max: int = 15, n_grid: int = 1024) -> ClosedLoopHOSIDF:
@@ -300,11 +313,11 @@ def closed_loop_hosidf_unchecked(loop: Loop, omega, n_max: int = 15, n_grid: int
     s = 1j * w[:, None] * n[None, :]
     pre, la, plant, rbl, sf = _blocks(loop, s)
     if loop.is_reset:
-        phi = reset_phase(loop.shaping, w)
-        Hall = _hosidf_odd(loop.reset, w, phi, n_max)
-        H = [Hall[:, k] for k in range(n_max)]
+        # phi = angle SF(j omega), eq. (varphi_sf): the first column of SF(j n omega)
+        phi = jnp.angle(sf[:, 0]) if loop.shaping is not None else jnp.zeros_like(w)
+        H = _hosidf_odd(loop.reset, w, phi, n_max)
     else:
-        H = [jnp.ones(w.shape, jnp.complex128)] + [jnp.zeros(w.shape, jnp.complex128)] * (n_max - 1)
+        H = jnp.zeros(w.shape + (n_max,), jnp.complex128).at[:, 0].set(1.0)
     v, e = _lure(loop.is_reset, n_max, H, pre, la, plant, rbl, "r")
     vd, y = _lure(loop.is_reset, n_max, H, pre, la, plant, rbl, "d")
     rl, rld = sf * v, sf * vd
@@ -333,20 +346,31 @@ def _check(where, omega, n_max, n_grid):
     return omega, n_max, n_grid
 
 
-def _padded(omega):
-    """Flatten and pad to a power-of-two length >= 16 (repeating the last frequency), so that
-    the compiled program is reused across calls with different numbers of frequencies."""
-    flat = jnp.reshape(omega, (-1,))
-    size = max(16, 1 << max(int(flat.size) - 1, 0).bit_length())
-    return jnp.concatenate([flat, jnp.full((size - flat.size,), flat[-1])]), flat.size
+# Concrete inputs run in chunks of this many frequencies through one compiled program per
+# (loop structure, n_max, n_grid), so any number of frequencies reuses it (compilation takes
+# seconds, a chunk milliseconds). The last chunk repeats its last frequency.
+CHUNK = 128
 
 
-def _unpad(res: ClosedLoopHOSIDF, shape, count) -> ClosedLoopHOSIDF:
-    def cut(a):
-        return jnp.reshape(a[:count], shape + a.shape[1:])
+def _chunks(omega):
+    """Flat float64 numpy frequencies padded to a multiple of :data:`CHUNK`, and the count."""
+    flat = np.asarray(omega, np.float64).reshape(-1)
+    total = -(-flat.size // CHUNK) * CHUNK
+    return np.concatenate([flat, np.full(total - flat.size, flat[-1])]), flat.size
 
-    return ClosedLoopHOSIDF(cut(res.omega), cut(res.S), cut(res.PS), cut(res.V), cut(res.RL),
-                            cut(res.resets_per_period), cut(res.resets_per_period_ps), res.n_max, res.is_reset)
+
+def _run_chunks(fn, flat, count, shape):
+    """``fn(chunk)`` over the chunks, each leaf cut to ``count`` and shaped ``shape + ...`` (numpy
+    assembly: eager jnp slicing would compile a kernel per grid length)."""
+    parts = [fn(flat[i:i + CHUNK]) for i in range(0, flat.size, CHUNK)]
+
+    def join(*xs):
+        if any(isinstance(x, jax.core.Tracer) for x in xs):  # concrete arguments inside someone's trace
+            return jnp.concatenate(xs)[:count].reshape(shape + xs[0].shape[1:])
+        out = np.concatenate([np.asarray(x) for x in xs])[:count].reshape(shape + xs[0].shape[1:])
+        return jnp.asarray(out, out.dtype)  # with a dtype: a transfer, no per-shape kernel
+
+    return jax.tree_util.tree_map(join, *parts)
 
 
 def closed_loop_hosidf(loop: Loop, omega, n_max: int = 15, n_grid: int = 1024) -> ClosedLoopHOSIDF:
@@ -386,8 +410,11 @@ def closed_loop_hosidf(loop: Loop, omega, n_max: int = 15, n_grid: int = 1024) -
     (True, 1.008)
     """
     omega, n_max, n_grid = _check("closed_loop_hosidf", omega, n_max, n_grid)
-    flat, count = _padded(omega)
-    return _unpad(_compiled(loop, flat, n_max, n_grid), jnp.shape(omega), count)
+    if not is_concrete((loop, omega)):
+        return closed_loop_hosidf_unchecked(loop, omega, n_max, n_grid)
+    flat, count = _chunks(omega)
+    loop = strong_leaves(loop)
+    return _run_chunks(lambda w: _compiled(loop, w, n_max, n_grid), flat, count, jnp.shape(omega))
 
 
 def _peak(harm, n_grid: int):
@@ -465,7 +492,14 @@ def pseudo_sensitivity(loop: Loop, omega, n_max: int = 15, n_grid: int = 1024, w
     if which not in ("S", "PS"):
         raise ValueError(f"which must be 'S' (reference to error) or 'PS' (input disturbance to output), got {which!r}")
     omega, n_max, n_grid = _check("pseudo_sensitivity", omega, n_max, n_grid)
-    flat, count = _padded(omega)
-    res = _compiled(loop, flat, n_max, n_grid)
-    peak = _peak_compiled(res.S if which == "S" else res.PS, n_grid)
-    return jnp.reshape(peak[:count], jnp.shape(omega))
+    if not is_concrete((loop, omega)):
+        return pseudo_sensitivity_unchecked(loop, omega, n_max, n_grid, which)
+
+    loop = strong_leaves(loop)
+
+    def chunk(w):
+        res = _compiled(loop, w, n_max, n_grid)
+        return _peak_compiled(res.S if which == "S" else res.PS, n_grid)
+
+    flat, count = _chunks(omega)
+    return _run_chunks(chunk, flat, count, jnp.shape(omega))

@@ -39,7 +39,7 @@ import numpy as np
 from ._closed_loop import closed_loop
 from ._linalg import solve as _solve
 from ._loop import Loop
-from ._lti import series, gain
+from ._lti import evaluate_many, gain, series
 from ._validate import as_float_array, check_positive, require_x64
 
 __all__ = ["HBetaResult", "hbeta_test", "hbeta_curves"]
@@ -120,8 +120,9 @@ def hbeta_curves(loop: Loop, omega, k: int | None = None):
 def _hbeta_curves(loop: Loop, omega, k: int):
     el = loop.reset
     G = series(loop.pre, loop.post, gain(loop.kp), loop.plant)
-    g = G.frequency_response(omega)
-    sf = 1.0 if loop.shaping is None else loop.shaping.frequency_response(omega)
+    blocks = [G] if loop.shaping is None else [G, loop.shaping]
+    g, *rest = evaluate_many([(b, 1j * omega) for b in blocks])  # one solve for both (compile time)
+    sf = rest[0] if rest else 1.0
     n = el.n_states
     ek = jnp.zeros((n,)).at[k].set(1.0)
 
@@ -158,13 +159,11 @@ def _freqresp_numpy(sys, omega):
 def _hbeta_curves_numpy(loop: Loop, omega, k: int):
     """:func:`hbeta_curves` in numpy, for the decision in :func:`hbeta_test`.
 
-    The jitted 15001-point curve computation intermittently never completed (main thread
-    waiting for the result buffer, every XLA CPU worker idle; seen twice in a long test session
-    on 2 cores, never in isolation): the loop's and the shaping filter's batched LAPACK solves
-    in one program can deadlock XLA:CPU's intra-op pool (see :mod:`cloc_jax._linalg`, which
-    removes LAPACK from the jax path). The decision needs no gradients, so it does not run
-    through XLA at all; the formulas are those of :func:`hbeta_curves` (tests check the two
-    agree to 1e-9).
+    The decision needs no gradients, so it does not run through XLA at all: no program to
+    compile for each loop structure, and no batched LAPACK solves in one XLA program, which can
+    deadlock XLA:CPU's intra-op pool (main thread waiting for the result, every worker idle;
+    :mod:`cloc_jax._linalg`). The formulas are those of :func:`hbeta_curves` (tests check the
+    two agree to 1e-9).
     """
     el = loop.reset
     A, B, C, D = (np.asarray(m) for m in (el.A, el.B, el.C, el.D))

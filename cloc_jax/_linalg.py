@@ -6,12 +6,13 @@ under ``vmap`` over more than a few hundred systems) is split over XLA's intra-o
 compiled program contains as many independent batched LAPACK calls as the pool has threads
 (2 on a 2-core machine: e.g. the loop's and the shaping filter's frequency responses in one
 program), every worker blocks waiting for the others and the program never finishes. The
-library's frequency responses, HOSIDFs and H_beta curves all had that shape. jaxlib 0.11.2
+library's frequency responses, HOSIDFs and H_beta curves have that shape. jaxlib 0.11.2
 compiles the parallel path out of open-source builds; this module avoids it for every version.
 
 :func:`solve` is Gaussian elimination with partial (row) pivoting followed by back
 substitution, two ``lax.fori_loop`` over the static size ``n`` (the library's systems have
-n <= ~20 states; the loops keep the program small, so it compiles fast), written with
+n <= ~20 states; the loops keep the program small, so it compiles fast; ``n = 1``, every
+first-order reset element, is the one division without loops), written with
 elementwise operations only: ``vmap`` batches it into vector arithmetic and ``grad``
 differentiates it. Accuracy is that of LAPACK's ``getrf``/``getrs`` (the same algorithm);
 checked against ``numpy.linalg.solve`` in ``tests/test_linalg.py``.
@@ -53,6 +54,9 @@ def solve(a, b):
     if not jnp.issubdtype(dtype, jnp.inexact):
         dtype = jnp.result_type(float)
     batch = jnp.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    if n == 1:  # one pivot, nothing to eliminate: the division the loops below would do, without them
+        x = jnp.broadcast_to(b, batch + b.shape[-2:]).astype(dtype) / jnp.broadcast_to(a, batch + (1, 1)).astype(dtype)
+        return x[..., 0] if vec else x
     m = jnp.concatenate([jnp.broadcast_to(a, batch + a.shape[-2:]).astype(dtype),
                          jnp.broadcast_to(b, batch + b.shape[-2:]).astype(dtype)], axis=-1)
     rows = jnp.arange(n)

@@ -11,15 +11,16 @@ zero crossings of ``v`` itself).
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
+import dataclasses
 
-from ._cglp import CgLp, reset_phase
-from ._hosidf import hosidf_unchecked
+import jax
+
+from ._cglp import CgLp
+from ._hosidf import HosidfChain, chain_hosidf, chain_hosidf_unchecked, evaluate_hosidf
 from ._lti import LTI, as_lti, gain, series
 from ._pytree import pytree_dataclass
 from ._reset_element import ResetElement, base_linear_system
-from ._validate import as_float_array, check_finite, check_int, check_positive, require_x64
+from ._validate import as_float_array, check_finite, check_positive
 
 __all__ = ["Loop", "make_loop", "open_loop_hosidf", "open_loop_linear", "linear_controller"]
 
@@ -55,9 +56,35 @@ class Loop:
         return self.reset is not None
 
     def replace(self, **changes) -> "Loop":
-        import dataclasses
-
         return dataclasses.replace(self, **changes)
+
+    def hosidf(self, omega, n: int = 1):
+        """Open-loop n-th HOSIDF including the plant, complex128 (:func:`open_loop_hosidf`).
+
+        Parameters
+        ----------
+        omega : array_like
+            Input frequency in rad/s, > 0.
+        n : int
+            Harmonic number (static), >= 1.
+
+        Returns
+        -------
+        jax.Array
+            The shape of ``omega``.
+        """
+        return evaluate_hosidf("open_loop_hosidf", self.hosidf_chain(), omega, n)
+
+    def hosidf_chain(self) -> HosidfChain:
+        """The open loop as the HOSIDF formulas see it (:class:`cloc_jax._hosidf.HosidfChain`).
+
+        The reset element's input is ``v = pre e``, its reset signal ``SF v``; after it come
+        ``post`` and the plant, with ``kp`` in front. A linear loop is its open-loop transfer
+        function alone.
+        """
+        if not self.is_reset:
+            return HosidfChain(None, None, None, (series(linear_controller(self), self.plant),), None)
+        return HosidfChain(self.reset, self.shaping, self.pre, (self.post, self.plant), self.kp)
 
     def __repr__(self) -> str:
         kind = "reset" if self.is_reset else "linear"
@@ -140,27 +167,15 @@ def open_loop_linear(loop: Loop, omega):
     return series(linear_controller(loop), loop.plant).frequency_response(omega)
 
 
-def _after_reset(loop: Loop, omega):
-    return loop.kp * loop.post.frequency_response(omega) * loop.plant.frequency_response(omega)
-
-
 def open_loop_hosidf_unchecked(loop: Loop, omega, n: int = 1):
-    omega = jnp.asarray(omega, jnp.float64)
-    if not loop.is_reset:
-        if n != 1:
-            return jnp.zeros(omega.shape, jnp.complex128)
-        return open_loop_linear(loop, omega)
-    pre = loop.pre.frequency_response(omega)
-    # Reset element input v = |pre| sin(omega t + angle pre); the element is homogeneous and
-    # time-invariant, so harmonic n is shifted by n angle(pre); the reset signal SF(v) leads v
-    # by phi = angle SF(j omega).
-    phi = reset_phase(loop.shaping, omega)
-    h = hosidf_unchecked(loop.reset, omega, n, phi)
-    return h * jnp.abs(pre) * jnp.exp(1j * n * jnp.angle(pre)) * _after_reset(loop, n * omega)
+    """:func:`open_loop_hosidf` without input checks, traceable (``n`` a Python int)."""
+    return chain_hosidf_unchecked(loop.hosidf_chain(), omega, n)
 
 
-# one compiled program per (loop structure, shape, n); inlined when called inside a trace
-open_loop_hosidf_compiled = jax.jit(open_loop_hosidf_unchecked, static_argnums=2)
+def open_loop_hosidf_compiled(loop: Loop, omega, n: int = 1):
+    """:func:`open_loop_hosidf` without input checks: concrete loops through the program shared by
+    every loop of the same structure (any ``n``, any number of frequencies), traced ones inline."""
+    return chain_hosidf(loop.hosidf_chain(), omega, n)
 
 
 def open_loop_hosidf(loop: Loop, omega, n: int = 1):
@@ -168,7 +183,8 @@ def open_loop_hosidf(loop: Loop, omega, n: int = 1):
 
     ``L_n(omega) = H_n(omega, angle SF) |pre(j w)| e^{j n angle pre(j w)} kp post(j n w) P(j n w)``:
     the linear parts after the reset element are evaluated at ``n omega``. For a linear loop
-    ``L_1`` is the loop transfer function and higher harmonics are zero.
+    ``L_1`` is the loop transfer function and higher harmonics are zero. The same as
+    ``loop.hosidf(omega, n)``.
 
     Parameters
     ----------
@@ -183,7 +199,4 @@ def open_loop_hosidf(loop: Loop, omega, n: int = 1):
     jax.Array
         complex128, the shape of ``omega``.
     """
-    require_x64("open_loop_hosidf")
-    n = check_int("n", n, minimum=1)
-    check_positive("omega", omega, unit="rad/s")
-    return open_loop_hosidf_compiled(loop, as_float_array("omega", omega), n)
+    return loop.hosidf(omega, n)

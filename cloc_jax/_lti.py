@@ -117,9 +117,9 @@ def ss(A, B, C, D=0.0, delay=0.0) -> LTI:
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"A must be a square 2-D matrix, got shape {A.shape}")
     n = A.shape[0]
-    B = as_float_array("B", B).reshape(n, 1) if n else jnp.zeros((0, 1))
-    C = as_float_array("C", C).reshape(1, n) if n else jnp.zeros((1, 0))
-    D = as_float_array("D", D).reshape(1, 1)
+    B = _reshaped("B", B, (n, 1)) if n else jnp.asarray(np.zeros((0, 1)), jnp.float64)
+    C = _reshaped("C", C, (1, n)) if n else jnp.asarray(np.zeros((1, 0)), jnp.float64)
+    D = _reshaped("D", D, (1, 1))
     for name, m in (("A", A), ("B", B), ("C", C), ("D", D)):
         check_finite(name, m)
     delay = as_float_array("delay", delay)
@@ -127,6 +127,15 @@ def ss(A, B, C, D=0.0, delay=0.0) -> LTI:
     if is_concrete(delay) and float(delay) < 0:
         raise ValueError(f"delay must be >= 0 seconds, got {float(delay)}")
     return LTI(A, B, C, D, delay)
+
+
+def _reshaped(name: str, x, shape):
+    """``as_float_array(name, x)`` reshaped; in numpy when concrete (an eager jnp reshape compiles a
+    kernel per shape on a first call)."""
+    x = as_float_array(name, x)
+    if is_concrete(x):
+        return jnp.asarray(np.reshape(np.asarray(x), shape), x.dtype)
+    return x.reshape(shape)
 
 
 def _check_shapes(sys: LTI) -> None:
@@ -153,7 +162,7 @@ def gain(k) -> LTI:
         A block with no states and ``D = k``.
     """
     check_finite("k", k)
-    return ss(jnp.zeros((0, 0)), jnp.zeros((0, 1)), jnp.zeros((1, 0)), k)
+    return ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), k)
 
 
 def integrator(k=1.0) -> LTI:
@@ -168,8 +177,7 @@ def integrator(k=1.0) -> LTI:
     -------
     LTI
     """
-    k = as_float_array("k", k)
-    return ss(jnp.zeros((1, 1)), jnp.ones((1, 1)), jnp.reshape(k, (1, 1)), 0.0)
+    return ss(np.zeros((1, 1)), np.ones((1, 1)), _reshaped("k", k, (1, 1)), 0.0)
 
 
 def pi_block(omega_i) -> LTI:
@@ -185,8 +193,7 @@ def pi_block(omega_i) -> LTI:
     LTI
     """
     check_positive("omega_i", omega_i, unit="rad/s")
-    omega_i = as_float_array("omega_i", omega_i)
-    return ss(jnp.zeros((1, 1)), jnp.reshape(omega_i, (1, 1)), jnp.ones((1, 1)), 1.0)
+    return ss(np.zeros((1, 1)), _reshaped("omega_i", omega_i, (1, 1)), np.ones((1, 1)), 1.0)
 
 
 def first_order(omega_z=None, omega_p=None) -> LTI:
@@ -209,17 +216,21 @@ def first_order(omega_z=None, omega_p=None) -> LTI:
     if omega_p is None:
         raise ValueError("omega_p must be given (> 0 rad/s): a lone zero is not proper")
     check_positive("omega_p", omega_p, unit="rad/s")
-    p = as_float_array("omega_p", omega_p)
-    if omega_z is None:
-        c, d = jnp.ones(()), jnp.zeros(())
-    else:
+    if omega_z is not None:
         check_positive("omega_z", omega_z, unit="rad/s")
-        z = as_float_array("omega_z", omega_z)
+    p = as_float_array("omega_p", omega_p)
+    z = None if omega_z is None else as_float_array("omega_z", omega_z)
+    # concrete corners: numpy arithmetic (the same IEEE operations; eager jnp would compile a
+    # kernel per operation on a first call)
+    xp = np if is_concrete((p, z)) else jnp
+    p = xp.asarray(p)
+    if z is None:
+        c, d = xp.ones(()), xp.zeros(())
+    else:
+        z = xp.asarray(z)
         c, d = 1.0 - p / z, p / z
-    return LTI(
-        jnp.reshape(-p, (1, 1)), jnp.reshape(p, (1, 1)), jnp.reshape(c, (1, 1)), jnp.reshape(d, (1, 1)),
-        jnp.zeros(()),
-    )
+    A, B, C, D = (jnp.asarray(xp.reshape(m, (1, 1)), jnp.float64) for m in (-p, p, c, d))
+    return LTI(A, B, C, D, jnp.asarray(xp.zeros(()), jnp.float64))
 
 
 def corners(zeros: Sequence = (), poles: Sequence = (), k=1.0) -> LTI:
@@ -422,24 +433,47 @@ def as_lti(obj) -> LTI:
     )
 
 
+def evaluate_many(pairs) -> list:
+    """``[G(s) for G, s in pairs]``: several blocks, each at its own complex points (any shapes).
+
+    Every ``s I - A`` is padded to the largest state count with an identity block and all of
+    them go through ONE batched elimination: a compiled program holds one solve however many
+    blocks a loop has (each solve is two loops in the program, and loops dominate the compile
+    time). The padded rows and columns never mix with the block (zero multipliers, identity
+    pivots), so each value is that of the block's own solve up to the order of a sum.
+    """
+    flat = [(sys, jnp.reshape(jnp.asarray(s, jnp.complex128), (-1,))) for sys, s in pairs]
+    k = max((sys.n_states for sys, _ in flat), default=0)
+    mats, rhs = [], []
+    for sys, s in flat:
+        n = sys.n_states
+        if n == 0:
+            continue
+        a = jnp.pad(sys.A, ((0, k - n), (0, k - n)))
+        m = s[:, None, None] * jnp.eye(k, dtype=jnp.complex128) - a
+        if n < k:  # identity in the padded block (a select: no scatter to compile)
+            m = jnp.where(np.arange(k) >= n, jnp.asarray(np.eye(k), m.dtype), m)
+        mats.append(m)
+        rhs.append(jnp.broadcast_to(jnp.pad(sys.B.astype(jnp.complex128), ((0, k - n), (0, 0))), (s.size, k, 1)))
+    # plain-jnp solve: batched LAPACK calls can deadlock XLA:CPU (see cloc_jax._linalg)
+    x = _solve(jnp.concatenate(mats), jnp.concatenate(rhs)) if mats else None
+    out, start = [], 0
+    for (sys, s), (_, s_in) in zip(flat, pairs):
+        n = sys.n_states
+        d = sys.D[0, 0].astype(jnp.complex128)
+        if n == 0:
+            val = jnp.broadcast_to(d, s.shape)
+        else:
+            xs = x[start:start + s.size, :n, 0]
+            start += s.size
+            val = xs @ sys.C[0].astype(jnp.complex128) + d
+        val = val * jnp.exp(-s * sys.delay)
+        out.append(jnp.reshape(val, jnp.shape(s_in)))
+    return out
+
+
 def _evaluate(sys: LTI, s):
-    shape = jnp.shape(s)
-    s = jnp.reshape(s, (-1,))
-    n = sys.n_states
-    d = sys.D[0, 0].astype(jnp.complex128)
-    if n == 0:
-        val = jnp.broadcast_to(d, s.shape)
-    else:
-        eye = jnp.eye(n, dtype=jnp.complex128)
-
-        def one(si):
-            # plain-jnp solve: batched LAPACK calls can deadlock XLA:CPU (see cloc_jax._linalg)
-            x = _solve(si * eye - sys.A, sys.B.astype(jnp.complex128))
-            return (sys.C @ x)[0, 0] + d
-
-        val = jax.vmap(one)(s)
-    val = val * jnp.exp(-s * sys.delay)
-    return jnp.reshape(val, shape)
+    return evaluate_many([(sys, s)])[0]
 
 
 _evaluate_compiled = jax.jit(_evaluate)  # one program per (n_states, shape); inlined under a trace

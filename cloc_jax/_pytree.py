@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 
 def static(**kwargs):
@@ -50,6 +52,20 @@ def pytree_dataclass(cls):
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
     cls._unchecked = classmethod(lambda c, **kw: unflatten(tuple(kw[k] for k in meta), tuple(kw[k] for k in data)))
     return cls
+
+
+def strong_leaves(tree):
+    """``tree`` with every leaf a jax array of its own dtype, never weakly typed.
+
+    ``jnp.asarray(1.0)`` or ``1.0 / x`` give weakly typed scalars, and a jitted function compiles
+    once per weak/strong variant of its arguments: normalising first lets loops built in different
+    ways (``make_loop``, ``Loop.replace(kp=...)``) share one compiled program. Concrete leaves only."""
+    def strong(x):
+        if isinstance(x, jax.Array) and not x.weak_type:
+            return x
+        return jnp.asarray(np.asarray(x), jnp.result_type(x))  # a transfer: no eager kernel to compile
+
+    return jax.tree_util.tree_map(strong, tree)
 
 
 def replace(obj, **changes):

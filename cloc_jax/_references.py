@@ -29,8 +29,6 @@ from ._validate import as_float_array, check_finite, check_positive, check_scala
 
 __all__ = ["Reference", "as_reference", "sampled", "sine", "step"]
 
-_KINDS = ("step", "sine", "sampled")
-
 
 @pytree_dataclass
 class Reference:

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._hosidf import HosidfChain, evaluate_hosidf
 from ._lti import LTI
 from ._pytree import pytree_dataclass
 from ._validate import as_float_array, check_finite, check_positive, check_range, is_concrete
@@ -90,6 +91,29 @@ class ResetElement:
     def n_states(self) -> int:
         return self.A.shape[0]
 
+    def hosidf(self, omega, n: int = 1, phi=0.0):
+        """n-th HOSIDF ``H_n(omega, phi)``, complex128 (:func:`cloc_jax.hosidf`, module docstring there).
+
+        Parameters
+        ----------
+        omega : array_like
+            Input frequency in rad/s, > 0.
+        n : int
+            Harmonic number >= 1 (static). Even harmonics are exactly zero.
+        phi : array_like
+            Phase lead of the reset signal over the input, rad, finite (broadcast against ``omega``).
+
+        Returns
+        -------
+        jax.Array
+            The shape of ``omega`` and ``phi`` broadcast.
+        """
+        return evaluate_hosidf("hosidf", self.hosidf_chain(), omega, n, phi, check_orbit=True)
+
+    def hosidf_chain(self) -> HosidfChain:
+        """The element alone, its reset phase an input (:class:`cloc_jax._hosidf.HosidfChain`)."""
+        return HosidfChain(self, None, None, (), None, takes_phase=True)
+
     def __repr__(self) -> str:
         return f"ResetElement(n_states={self.n_states})"
 
@@ -114,12 +138,14 @@ def fore(omega_r, gamma) -> ResetElement:
     check_range("gamma", gamma, -1.0, 1.0)
     w = as_float_array("omega_r", omega_r)
     g = as_float_array("gamma", gamma)
+    xp = np if is_concrete((w, g)) else jnp  # numpy for concrete values: no eager kernels to compile
+    w, g = xp.asarray(w), xp.asarray(g)
     return ResetElement._unchecked(
-        A=jnp.reshape(-w, (1, 1)),
-        B=jnp.reshape(w, (1, 1)),
-        C=jnp.ones((1, 1)),
-        D=jnp.zeros((1, 1)),
-        A_rho=jnp.reshape(g, (1, 1)),
+        A=jnp.asarray(xp.reshape(-w, (1, 1)), jnp.float64),
+        B=jnp.asarray(xp.reshape(w, (1, 1)), jnp.float64),
+        C=jnp.asarray(xp.ones((1, 1)), jnp.float64),
+        D=jnp.asarray(xp.zeros((1, 1)), jnp.float64),
+        A_rho=jnp.asarray(xp.reshape(g, (1, 1)), jnp.float64),
     )
 
 

@@ -51,8 +51,19 @@ def filter_corners(omega_l, zeta, eta, M: int, N: int):
     omega_l = as_float_array("omega_l", omega_l)
     zeta = as_float_array("zeta", zeta)
     eta = as_float_array("eta", eta)
-    zeros = omega_l * zeta ** jnp.arange(M)
-    poles = omega_l * eta ** jnp.arange(N)
+    xp = np if is_concrete((omega_l, zeta, eta)) else jnp  # numpy for concrete values: no eager kernels
+    omega_l, zeta, eta = xp.asarray(omega_l), xp.asarray(zeta), xp.asarray(eta)
+    zeros = omega_l * zeta ** xp.arange(M)
+    poles = omega_l * eta ** xp.arange(N)
+    return jnp.asarray(zeros, jnp.float64), jnp.asarray(poles, jnp.float64)
+
+
+def _corners(omega_l, zeta, eta, M: int, N: int):
+    """:func:`filter_corners`, as numpy arrays when concrete (indexing a jax array eagerly compiles a
+    kernel per index shape)."""
+    zeros, poles = filter_corners(omega_l, zeta, eta, M, N)
+    if is_concrete((zeros, poles)):
+        return np.asarray(zeros), np.asarray(poles)
     return zeros, poles
 
 
@@ -99,7 +110,7 @@ def recursive_filter(omega_l, zeta, eta, M: int, N: int) -> LTI:
     N_ = check_int("N", N, minimum=1)
     if M_ > N_:
         raise ValueError(f"M must be <= N for a proper Q(s), got M={M_}, N={N_}")
-    zeros, poles = filter_corners(omega_l, zeta, eta, M_, N_)
+    zeros, poles = _corners(omega_l, zeta, eta, M_, N_)
     if M_ == N_ and is_concrete((zeros, poles)):
         log_ginf = float(np.sum(np.log10(np.asarray(poles))) - np.sum(np.log10(np.asarray(zeros))))
         if log_ginf > 11:
@@ -151,8 +162,10 @@ def shaping_filter(omega_l, zeta, eta, M: int, N: int, omega_r) -> LTI:
     N_ = check_int("N", N, minimum=1)
     if M_ > N_:
         raise ValueError(f"M must be <= N for a proper Q(s), got M={M_}, N={N_}")
-    zeros, poles = filter_corners(omega_l, zeta, eta, M_, N_)
+    zeros, poles = _corners(omega_l, zeta, eta, M_, N_)
     omega_r = as_float_array("omega_r", omega_r)
+    if is_concrete(omega_r):
+        omega_r = np.asarray(omega_r)
     lows = [omega_r] + [poles[i] for i in range(1, N_)]
     blocks = [first_order(zeros[0], poles[0])]  # = 1 (z1 = p1 = omega_l), kept for the N + 1 state structure
     blocks += [first_order(zeros[k + 1], lows[k]) for k in range(M_ - 1)]

@@ -21,8 +21,9 @@ The formulas are those of :mod:`cloc_jax._hosidf` (module docstring there):
     z0 = -(I + A_rho E)^{-1} (I - A_rho) x_p0,
     H_n = 2j (w/pi) e^{j n phi} C (j n w I - A)^{-1} (I + E) z0 + [n = 1] (C P1 + D),
 
-and of :func:`cloc_jax.cglp_hosidf` / :func:`cloc_jax.open_loop_hosidf` for the CgLp and
-the loop (linear blocks after the reset element evaluated at ``n w``). The Schur form needs
+and of :class:`cloc_jax._hosidf.HosidfChain` for the CgLp and the loop (the block before the
+reset element shifts harmonic ``n`` by ``n`` times its phase, the blocks after it are evaluated at
+``n w``). The Schur form needs
 concrete matrices; inside ``jit``/``grad`` both fall back to the core functions (same
 values, no Schur speed-up, no sharding). The prepared Schur data are cached per system object
 (systems are immutable pytrees).
@@ -41,11 +42,9 @@ import numpy as np
 from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._cglp import CgLp, cglp_hosidf
 from ._expm import expm
-from ._hosidf import hosidf_unchecked
-from ._loop import Loop, linear_controller, open_loop_hosidf_unchecked
-from ._lti import LTI, series
+from ._hosidf import chain_hosidf_unchecked
+from ._lti import LTI
 from ._reset_element import ResetElement
 from ._validate import as_float_array, check_finite, check_int, check_positive, is_concrete, require_x64
 
@@ -332,9 +331,9 @@ def _element_data(el: ResetElement) -> dict:
     )
 
 
-# Frequencies per batched LAPACK call (the k x k expm and solve of a reset element with k > 1).
-# jaxlib 0.10.2 on CPU was seen to hang (every thread idle in a futex wait) when one program
-# holds two batched LAPACK solves of ~60,000+ matrices each; chunks run one after the other.
+# Frequencies per batched LAPACK call (the k x k expm and solve of a reset element with k > 1):
+# a program holding two batched LAPACK solves of ~60,000+ matrices each can hang jaxlib 0.10.2
+# on CPU (every thread idle in a futex wait; cloc_jax._linalg), so chunks run one after the other.
 _LAPACK_CHUNK = 4096
 
 
@@ -390,67 +389,71 @@ def _element_harmonics(d: dict, omega, rot, orders: tuple):
     return jnp.stack(cols, axis=1)
 
 
-def _sweep_chunk(n_max: int, kind: str):
-    """Chunk program of :func:`sweep_hosidf`: ``(omega, phi) chunk -> (F, n_max)``, even harmonics 0."""
+def _sweep_chunk(n_max: int):
+    """Chunk program of :func:`sweep_hosidf`: ``(omega, phi) chunk -> (F, n_max)``, even harmonics 0.
+
+    The prepared data are those of the system's :class:`~cloc_jax._hosidf.HosidfChain` (see
+    :func:`_prepare`); the formula is the chain's, with Schur-form resolvents."""
     orders = tuple(range(1, n_max + 1, 2))
     odd_cols = np.arange(0, n_max, 2)
 
     def chunk(batched, data):
         omega, phi = batched
         out = jnp.zeros(omega.shape + (n_max,), jnp.complex128)
-        if kind == "linear":
-            # Linear loop: L_1 = C_bls P; higher harmonics are zero.
-            return out.at[:, 0].set(_lti_response(data["open_loop"], omega))
+        n = jnp.asarray(orders, jnp.float64)
+        wn = (omega[:, None] * n[None, :]).reshape(-1)
+        if data["element"] is None:  # a linear system: L_1 alone
+            return out.at[:, 0].set(_after(data, omega))
         if data["shaping"] is not None:
             g = _lti_response(data["shaping"], omega)
             rot = g / jnp.abs(g)  # e^{j phi}, phi = angle SF(j omega), eq. (varphi_sf)
         else:
             rot = lax.complex(jnp.cos(phi), jnp.sin(phi))
         h = _element_harmonics(data["element"], omega, rot, orders)
-        n = jnp.asarray(orders, jnp.float64)
-        wn = (omega[:, None] * n[None, :]).reshape(-1)
-        if kind == "cglp":
-            # cglp_hosidf: H_n^FORE(omega, angle SF) D(j n omega)
-            h = h * _lti_response(data["lead"], wn).reshape(h.shape)
-        elif kind == "loop":
-            # open_loop_hosidf: H_n |pre| e^{j n angle pre} kp post(j n w) P(j n w)
+        if data["pre"] is not None:  # |pre| e^{j n angle pre}: harmonic n of the element's input
             pre = _lti_response(data["pre"], omega)
-            after = data["kp"] * _lti_response(data["post"], wn) * _lti_response(data["plant"], wn)
             pre_abs = jnp.abs(pre)
             pre_rot = pre / pre_abs  # e^{j angle pre}
-            shift = jnp.stack([pre_abs * pre_rot**k for k in orders], axis=1)
-            h = h * shift * after.reshape(h.shape)
+            h = h * jnp.stack([pre_abs * pre_rot**k for k in orders], axis=1)
+        if data["post"]:
+            h = h * _after(data, wn).reshape(h.shape)
         return out.at[:, odd_cols].set(h)
 
     return chunk
+
+
+def _after(data, omega):
+    """``gain prod_b b(j omega)`` over the chain's blocks after the element."""
+    after = [_lti_response(d, omega) for d in data["post"]]
+    out = after[0] if data["gain"] is None else data["gain"] * after[0]
+    for a in after[1:]:
+        out = out * a
+    return out
 
 
 # ----------------------------------------------------------------------------- sweep_hosidf
 _prepared_cache: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def _prepare(system):
-    """``(kind, data)``: the Schur-form data of every block of ``system`` (device arrays)."""
-    if isinstance(system, ResetElement):
-        return "element", dict(element=_element_data(system), shaping=None)
-    if isinstance(system, CgLp):
-        return "cglp", dict(element=_element_data(system.reset_element), lead=_lti_data(system.lead),
-                            shaping=None if system.shaping is None else _lti_data(system.shaping))
-    if not system.is_reset:
-        return "linear", dict(open_loop=_lti_data(series(linear_controller(system), system.plant)))
-    return "loop", dict(element=_element_data(system.reset), pre=_lti_data(system.pre), post=_lti_data(system.post),
-                        plant=_lti_data(system.plant), kp=jnp.asarray(system.kp, jnp.complex128),
-                        shaping=None if system.shaping is None else _lti_data(system.shaping))
+def _prepare(chain) -> dict:
+    """The Schur-form data of every block of a :class:`~cloc_jax._hosidf.HosidfChain` (device arrays)."""
+    def lti(b):
+        return None if b is None else _lti_data(b)
+
+    return {"element": None if chain.element is None else _element_data(chain.element),
+            "shaping": lti(chain.shaping), "pre": lti(chain.pre), "post": [_lti_data(b) for b in chain.post],
+            "gain": None if chain.gain is None else jnp.asarray(chain.gain, jnp.complex128)}
 
 
-def _prepared(system):
-    """:func:`_prepare`, cached per system object (systems are immutable pytrees of immutable arrays)."""
+def _prepared(system, chain):
+    """:func:`_prepare` of ``chain = system.hosidf_chain()``, cached per system object (systems are
+    immutable pytrees of immutable arrays)."""
     try:
         hit = _prepared_cache.get(system)
     except TypeError:  # not weak-referenceable
-        return _prepare(system)
+        return _prepare(chain)
     if hit is None:
-        hit = _prepare(system)
+        hit = _prepare(chain)
         _prepared_cache[system] = hit
     return hit
 
@@ -461,27 +464,15 @@ def _finish(out, shape):
     return out, jnp.all(jnp.isfinite(out))
 
 
-def _core_sweep(obj, omega, n_max, phi):
-    """Fallback for traced inputs: the core functions, stacked (no Schur form, no sharding)."""
-    rows = []
-    for n in range(1, n_max + 1):
-        if isinstance(obj, ResetElement):
-            rows.append(hosidf_unchecked(obj, omega, n, phi))
-        elif isinstance(obj, CgLp):
-            rows.append(cglp_hosidf(obj, omega, n))
-        else:
-            rows.append(open_loop_hosidf_unchecked(obj, omega, n))
-    return jnp.stack(rows)
-
-
 def sweep_hosidf(system, omega, n_max: int = 9, *, phi=0.0, devices=None):
     """Harmonics ``1..n_max`` of a reset element, CgLp or loop over a frequency grid, sharded.
 
     Parameters
     ----------
     system : ResetElement, CgLp or Loop
-        ``ResetElement``: :func:`cloc_jax.hosidf` with reset phase ``phi``; ``CgLp``:
-        :func:`cloc_jax.cglp_hosidf`; ``Loop``: :func:`cloc_jax.open_loop_hosidf` (plant included).
+        Anything with ``hosidf``/``hosidf_chain`` methods: ``ResetElement``: its HOSIDF with
+        reset phase ``phi``; ``CgLp``: :func:`cloc_jax.cglp_hosidf`; ``Loop``:
+        :func:`cloc_jax.open_loop_hosidf` (plant included).
     omega : array_like
         Input frequencies in rad/s, > 0, any shape.
     n_max : int
@@ -505,26 +496,27 @@ def sweep_hosidf(system, omega, n_max: int = 9, *, phi=0.0, devices=None):
     """
     require_x64("sweep_hosidf")
     n_max = check_int("n_max", n_max, minimum=1)
-    if not isinstance(system, (ResetElement, CgLp, Loop)):
+    if not callable(getattr(system, "hosidf_chain", None)):
         raise TypeError(f"system must be a ResetElement, CgLp or Loop, got {type(system).__name__}")
     omega = as_float_array("omega", omega)
     check_positive("omega", omega, unit="rad/s")
     phi = as_float_array("phi", phi)
     check_finite("phi", phi)
-    if not isinstance(system, ResetElement) and (not is_concrete(phi) or np.any(np.asarray(phi) != 0)):
+    chain = system.hosidf_chain()
+    if not chain.takes_phase and (not is_concrete(phi) or np.any(np.asarray(phi) != 0)):
         raise ValueError("phi applies to a ResetElement only (a CgLp or Loop takes its reset phase from its shaping filter)")
     try:
         shape = jnp.broadcast_shapes(jnp.shape(omega), jnp.shape(phi))
     except ValueError:
         raise ValueError(f"omega {jnp.shape(omega)} and phi {jnp.shape(phi)} do not broadcast") from None
     if not (is_concrete(system) and is_concrete(omega) and is_concrete(phi)):
-        omega_b, phi_b = jnp.broadcast_arrays(omega, phi)
-        return _core_sweep(system, omega_b, n_max, phi_b)
+        omega_b, phi_b = jnp.broadcast_arrays(omega, phi)  # traced: the core formula, row by row
+        return jnp.stack([chain_hosidf_unchecked(chain, omega_b, n, phi_b) for n in range(1, n_max + 1)])
     if int(np.prod(shape)) == 0:
         return jnp.zeros((n_max,) + shape, jnp.complex128)
-    kind, data = _prepared(system)
+    data = _prepared(system, chain)
     batched = (np.broadcast_to(np.asarray(omega), shape).reshape(-1), np.broadcast_to(np.asarray(phi), shape).reshape(-1))
-    out, finite = _shard_chunks(_sweep_chunk(n_max, kind), batched, data, devices, ("sweep", kind, n_max, shape),
+    out, finite = _shard_chunks(_sweep_chunk(n_max), batched, data, devices, ("sweep", n_max, shape),
                                 post=functools.partial(_finish, shape=(n_max,) + shape))
     if not bool(finite):
         raise ValueError(

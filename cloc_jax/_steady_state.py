@@ -78,11 +78,6 @@ def _orbit(element, omega, phi):
     return M, R, T, starts, hs, jnp.stack([w0, w1, w2]), G
 
 
-def _orbit_start(element, omega, phi):
-    M, R, T, starts, _hs, W, _ = _orbit(element, omega, phi)
-    return M, R, T, starts[1], starts[2], W[0]
-
-
 def _harmonics_one(element, omega, phi, n_max):
     k = element.n_states
     M, _R, T, starts, hs, W, G = _orbit(element, omega, phi)

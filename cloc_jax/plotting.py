@@ -144,22 +144,14 @@ def plot_bode(omega, response, *, ax=None, Hz=False, dB=True, label=None, phase=
 
 
 def _harmonic_responses(system, omega, harmonics, phi):
-    """Complex HOSIDFs ``{n: H_n(omega)}`` of a Loop (open loop incl. plant), CgLp, ResetElement,
-    or a given mapping."""
+    """Complex HOSIDFs ``{n: H_n(omega)}`` from the system's own ``hosidf`` method, or a given mapping."""
     if isinstance(system, Mapping):
         return {int(n): np.asarray(system[n]) for n in harmonics}
-    from ._cglp import CgLp, cglp_hosidf
-    from ._hosidf import hosidf
-    from ._loop import Loop, open_loop_hosidf
-    from ._reset_element import ResetElement
-
-    if isinstance(system, Loop):
-        return {n: np.asarray(open_loop_hosidf(system, omega, n)) for n in harmonics}
-    if isinstance(system, CgLp):
-        return {n: np.asarray(cglp_hosidf(system, omega, n)) for n in harmonics}
-    if isinstance(system, ResetElement):
-        return {n: np.asarray(hosidf(system, omega, n, phi)) for n in harmonics}
-    raise TypeError(f"system must be a Loop, CgLp, ResetElement or a mapping {{n: H_n}}, got {type(system).__name__}")
+    if not callable(getattr(system, "hosidf", None)):
+        raise TypeError("system must be a Loop, CgLp, ResetElement or a mapping {n: H_n}, "
+                        f"got {type(system).__name__}")
+    phase = {} if np.all(np.asarray(phi) == 0) else {"phi": phi}  # a reset phase: bare reset elements only
+    return {n: np.asarray(system.hosidf(omega, n, **phase)) for n in harmonics}
 
 
 def plot_hosidf(system, omega, *, harmonics=(1, 3, 5, 7), ax=None, Hz=False, dB=True, label=None,
@@ -169,10 +161,9 @@ def plot_hosidf(system, omega, *, harmonics=(1, 3, 5, 7), ax=None, Hz=False, dB=
     Parameters
     ----------
     system : Loop, CgLp, ResetElement or mapping
-        A :class:`~cloc_jax.Loop` (open-loop HOSIDFs including the plant,
-        :func:`~cloc_jax.open_loop_hosidf`), a :class:`~cloc_jax.CgLp`
-        (:func:`~cloc_jax.cglp_hosidf`), a :class:`~cloc_jax.ResetElement`
-        (:func:`~cloc_jax.hosidf` with reset phase ``phi``), or precomputed ``{n: H_n(omega)}``.
+        Anything with a ``hosidf(omega, n)`` method: a :class:`~cloc_jax.Loop` (open-loop
+        HOSIDFs including the plant), a :class:`~cloc_jax.CgLp`, a :class:`~cloc_jax.ResetElement`
+        (with reset phase ``phi``); or precomputed ``{n: H_n(omega)}``.
     omega : array_like
         Input frequencies in rad/s. Harmonic ``n`` is drawn at the input frequency ``omega``
         (the HOSIDF convention), not at ``n omega``.
@@ -180,6 +171,9 @@ def plot_hosidf(system, omega, *, harmonics=(1, 3, 5, 7), ax=None, Hz=False, dB=
         Harmonics drawn on the magnitude axes (even ones are zero for these elements).
     phase_harmonics : sequence of int
         Harmonics whose phase is drawn (default: the describing function only).
+    phi : float
+        Reset phase in rad for a bare :class:`~cloc_jax.ResetElement` (a CgLp or a loop takes
+        its own from its shaping filter; a non-zero ``phi`` is an error there).
     label : str, optional
         Prefix of the legend labels (``"label n=3"``); the first harmonic gets ``label``.
     color : optional

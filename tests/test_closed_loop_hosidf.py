@@ -366,3 +366,22 @@ def test_bad_input_names_the_parameter():
         closed_loop_hosidf(loop, 100.0, n_max=15, n_grid=16)
     with pytest.raises(ValueError, match="which"):
         pseudo_sensitivity(loop, 100.0, which="T")
+
+
+def test_one_program_per_loop_structure_for_any_grid():
+    """Other values of the same loop structure on a grid of another length compile nothing."""
+    from compile_counter import backend_compiles
+
+    first = loops()[0]["cloc"]
+    closed_loop_hosidf(first, W16, n_max=N_MAX)
+    pseudo_sensitivity(first, W16)
+    other = cj.paper_example("cloc", bandwidth_hz=200.0, kappa=1.0, zeta=3.0, eta=8.0, gamma=0.2)
+    w = TWO_PI * np.logspace(0.5, 3, 37)
+    with backend_compiles() as names:
+        res = closed_loop_hosidf(other, w, n_max=N_MAX)
+        peaks = [np.asarray(pseudo_sensitivity(other, w[:5], which=k)) for k in ("S", "PS")]
+    assert names == []
+    # the shared program computed this loop's values: the DF sensitivity from its own L_1
+    L1 = np.asarray(cj.open_loop_hosidf(other, w))
+    np.testing.assert_allclose(np.asarray(res.df), 1.0 / (1.0 + L1), rtol=1e-12)
+    assert res.S.shape == (37, N_MAX) and all(p.shape == (5,) for p in peaks)

@@ -89,3 +89,41 @@ def test_no_crossover_and_grad():
     assert float(jax.jit(pm_of)(3.0)) == pytest.approx(exact(3.0), abs=1e-9)
     g = float(jax.jit(jax.grad(pm_of))(3.0))
     assert g == pytest.approx((exact(3.0 + 1e-6) - exact(3.0 - 1e-6)) / 2e-6, rel=1e-6)
+
+
+def test_phase_margin_and_hosidf_share_one_program_per_loop_structure():
+    """A loop of the same structure with other values, built another way, on another grid and at
+    other harmonics compiles nothing: phase_margin and open_loop_hosidf reuse the first program."""
+    from compile_counter import backend_compiles
+
+    from cloc_jax._margins import crossover_newton
+
+    first = cj.paper_example("cloc", bandwidth_hz=100.0)
+    cj.phase_margin(first)
+    cj.open_loop_hosidf(first, np.logspace(1, 4, 7), 3)
+    other = cj.paper_example("cloc", bandwidth_hz=200.0, kappa=1.0, zeta=3.0, eta=8.0, gamma=0.2)
+    rebuilt = cj.make_loop(other.plant, pre=other.pre, reset=other.reset, shaping=other.shaping, post=other.post,
+                           kp=float(other.kp))
+    weak = other.replace(kp=jax.numpy.asarray(1.0))  # a weakly typed kp, as set_bandwidth's unit loop has
+    newton = jax.jit(crossover_newton)
+    ref_pm, ref_wc = (float(x) for x in newton(other, 2 * np.pi * 200.0))  # compiled outside the count
+    with backend_compiles() as names:
+        pm, wc = cj.phase_margin(other)
+        pm2, _ = cj.phase_margin(rebuilt, np.logspace(0, 6, 1234))
+        for n in (1, 2, 5):
+            cj.open_loop_hosidf(rebuilt, np.logspace(1, 4, 100 + n), n)
+        cj.open_loop_hosidf(weak, 2 * np.pi * 200.0)
+    assert names == []
+    assert pm == pytest.approx(ref_pm, abs=1e-9) and wc == pytest.approx(ref_wc, rel=1e-12)
+    assert pm2 == pytest.approx(pm, abs=1e-6)
+    # the counter does see compilations: a new structure (third-order plant) compiles its program
+    small = cj.make_loop(cj.tf([1.0], [1.0, 2.0, 1.0, 0.0]), cglp=cj.cglp(0.3, 0.0, 30.0), kp=3.0)
+    with backend_compiles() as names:
+        cj.phase_margin(small)
+    assert names
+    # ... and a weakly typed gain (jnp.asarray(2.0), 1.0 / x) does not make a second variant of it
+    weak_small = small.replace(kp=jax.numpy.asarray(2.0))
+    assert weak_small.kp.weak_type
+    with backend_compiles() as names:
+        cj.phase_margin(weak_small)
+    assert names == []
