@@ -49,18 +49,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._cglp import CgLp, cglp, default_kappa
-from ._checkpoint import CHECKPOINT_VERSION, atomic_write_json, read_json
 from ._shaping_filter import shaping_filter
-from ._tune_engine import EngineState, Interrupted, check_run_settings, minimize
+from ._tune_engine import EngineState
 from ._tune_metrics import N_METRIC_POINTS, DFMetrics, check_band, check_beta, df_metrics, metric_grid
+from ._tune_session import TuneInterrupted, TuningSession, check_real, check_run_settings
 from ._validate import check_finite, check_int, check_positive, check_range, require_x64
 
 __all__ = [
@@ -70,10 +68,12 @@ __all__ = [
     "TuneResult",
     "cglp_df",
     "cglp_loss",
+    "cglp_session",
     "step6_orders",
     "tune_cglp",
 ]
 
+# the CgLp tuner's parameters, in the order of u, of TuneResult.params and of cloc-jax tune's options
 PARAM_NAMES = ("zeta", "eta", "gamma", "omega_r", "kappa", "omega_f")
 DEFAULT_FREE = ("zeta", "eta", "gamma", "omega_r", "kappa")
 DEFAULT_WEIGHTS = {"phase": 1.0, "gain": 3.0, "harmonics": 0.01, "level": 0.0}
@@ -257,7 +257,7 @@ class TuneResult:
         Weighted loss (``weights`` of :func:`tune_cglp`) at the tuned design and at the start
         point, recomputed in float64 numpy.
     history : tuple of float
-        Per Adam step, the smallest current loss over the live starts (``steps`` entries).
+        Per optimizer step, the smallest current loss over the live starts (``steps`` entries).
     metrics, start_metrics : DFMetrics
         :class:`cloc_jax.DFMetrics` of the tuned and of the start design on 41 points over the
         band, from the closed-form DF of the module docstring (tests check it against
@@ -271,7 +271,7 @@ class TuneResult:
         Unweighted loss terms at the tuned design and the start point: ``phase`` (deg^2),
         ``gain`` (dB^2), ``harmonics`` (%^2), ``level`` (dB^2).
     steps : int
-        Adam steps done (those of a resumed checkpoint included).
+        Optimizer steps done (those of a resumed checkpoint included).
     status : str
         ``"max_steps"``, ``"converged"`` (``tol`` met) or ``"interrupted"``.
     seed, n_starts : int
@@ -358,21 +358,6 @@ class TuneResult:
                 f"{self.steps} steps, {self.status})")
 
 
-class TuneInterrupted(KeyboardInterrupt):
-    """Ctrl-C during tuning; ``.result`` holds the best design found up to the last full chunk.
-
-    Parameters
-    ----------
-    result : TuneResult
-        The best design up to the last completed chunk (``status == "interrupted"``; the start
-        point if no chunk completed).
-    """
-
-    def __init__(self, result):
-        super().__init__("tuning interrupted")
-        self.result = result
-
-
 # ----------------------------------------------------------------------------- tuner
 def _default_start(omega_l, omega_h, beta):
     """zeta0, eta0 from eq. (calG): Q's mean phase slope (pi/2)(1/log10 zeta - 1/log10 eta) set
@@ -385,10 +370,11 @@ def _default_start(omega_l, omega_h, beta):
 def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None, *, zeta=None, eta=None,
               gamma=None, omega_r=None, kappa=None, omega_f=None, free: Sequence[str] | None = None,
               fixed: Sequence[str] = (), weights: Mapping | None = None, gain_db=None, steps: int = 1500,
-              n_starts: int = 8, learning_rate: float = 0.05, seed: int = 0, tol: float | None = None,
-              patience: int = 200, chunk: int = 50, n_points: int = N_METRIC_POINTS, harmonic_points: int = 11,
-              max_corner=None, callback: Callable | None = None, checkpoint=None,
-              checkpoint_every: int | None = None, resume=None) -> TuneResult:
+              n_starts: int = 8, learning_rate: float | None = None, optimizer=None, optimizer_name=None,
+              seed: int = 0, tol: float | None = None, patience: int = 200, chunk: int = 50,
+              n_points: int = N_METRIC_POINTS, harmonic_points: int = 11, max_corner=None,
+              callback: Callable | None = None, checkpoint=None, checkpoint_every: int | None = None,
+              resume=None) -> TuneResult:
     """Tune a shaped-reset CgLp so that its DF approximates ``s^(j beta)`` on ``[omega_l, omega_h]``.
 
     Parameters
@@ -415,14 +401,24 @@ def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None
         Target mean DF gain for the ``level`` term (giving it switches ``level`` on with
         weight 1 unless ``weights`` says otherwise).
     steps : int
-        Adam steps, >= 1 (default 1500); the learning rate warms up over the first 5 % and
-        decays (cosine) to 1 % of its peak at ``steps``.
+        Optimizer steps, >= 1 (default 1500); the default optimizer's learning rate warms up
+        over the first 5 % and decays (cosine) to 1 % of its peak at ``steps``.
     n_starts : int
         Starts run at once (vmapped), >= 1 (default 8): start 0 is the given start point, the
         others are drawn around it (normal perturbations of the unconstrained coordinates of
         the free parameters) from ``jax.random.PRNGKey(seed)``.
-    learning_rate : float
-        Peak Adam learning rate in the unconstrained coordinates, > 0 (default 0.05).
+    learning_rate : float, optional
+        Peak learning rate of the default optimizer (Adam on a warm-up + cosine schedule) in
+        the unconstrained coordinates, > 0; default 0.05. Not allowed with ``optimizer``.
+    optimizer : optax.GradientTransformation, optional
+        Any optax optimizer, used instead of the default (e.g. ``optax.chain(optax.clip(1.0),
+        optax.adam(1e-2))``); its state goes into the checkpoints. Default None: Adam on the
+        schedule above.
+    optimizer_name : str, optional
+        A name for a custom ``optimizer``, recorded in the checkpoint configuration; required
+        with ``optimizer`` and ``checkpoint`` or ``resume``: a resume refuses a checkpoint
+        whose optimizer name or state structure differs (code cannot be compared across
+        processes; the rule is in :mod:`cloc_jax._tune_session`).
     seed : int
         Seed of the start perturbations, >= 0 (default 0).
     tol : float, optional
@@ -452,7 +448,9 @@ def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None
         is written only on Ctrl-C.
     resume : str, path or mapping, optional
         A checkpoint (file or its loaded dict) to continue; its problem and settings must equal
-        this call's, else ValueError.
+        this call's and its state must fit the run, else a ValueError names the file and what
+        differs (the resume rule of :mod:`cloc_jax._tune_session`). The resumed run equals the
+        uninterrupted one bit for bit.
 
     Returns
     -------
@@ -463,20 +461,47 @@ def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None
     ValueError
         Bad band, ``beta <= 0``, a parameter outside its range (the message names it), unknown
         names in ``free``/``fixed`` or ``weights``, infeasible fixed parameters, NaN loss at the
-        start point, a checkpoint of another problem.
+        start point, ``learning_rate`` with ``optimizer``, a checkpoint of another problem or
+        with contents that do not fit the run.
+    TypeError
+        A count that is not an int, ``optimizer`` not an ``optax.GradientTransformation``,
+        ``free``/``fixed`` given as one string.
     FloatingPointError
         The loss or its gradient became NaN/inf at every start.
     TuneInterrupted
         On Ctrl-C; ``.result`` is the best result so far (also checkpointed if asked).
     """
+    session = cglp_session(omega_l, omega_h, beta, M, N, zeta=zeta, eta=eta, gamma=gamma, omega_r=omega_r,
+                           kappa=kappa, omega_f=omega_f, free=free, fixed=fixed, weights=weights, gain_db=gain_db,
+                           steps=steps, n_starts=n_starts, learning_rate=learning_rate, optimizer=optimizer,
+                           optimizer_name=optimizer_name, seed=seed, tol=tol, patience=patience, chunk=chunk,
+                           n_points=n_points, harmonic_points=harmonic_points, max_corner=max_corner,
+                           checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
+    return session.run(callback)
+
+
+def cglp_session(omega_l, omega_h, beta, M: int | None = None, N: int | None = None, *, zeta=None, eta=None,
+                 gamma=None, omega_r=None, kappa=None, omega_f=None, free: Sequence[str] | None = None,
+                 fixed: Sequence[str] = (), weights: Mapping | None = None, gain_db=None, steps: int = 1500,
+                 n_starts: int = 8, learning_rate: float | None = None, optimizer=None, optimizer_name=None,
+                 seed: int = 0, tol: float | None = None, patience: int = 200, chunk: int = 50,
+                 n_points: int = N_METRIC_POINTS, harmonic_points: int = 11, max_corner=None, checkpoint=None,
+                 checkpoint_every: int | None = None, resume=None) -> TuningSession:
+    """A validated, ready :func:`tune_cglp` run that has not started: ``cglp_session(...).run(callback)``
+    is ``tune_cglp(..., callback=callback)``. Every argument is checked (and the resume file
+    read) here, so a caller can write its own files between the two steps (``cloc-jax tune``
+    writes ``run.json`` only for a run that can start). Arguments, errors: :func:`tune_cglp`."""
     require_x64("tune_cglp")
     wl, wh = check_band(omega_l, omega_h)
     beta = check_beta(beta)
-    steps = check_int("steps", steps, minimum=1)
-    n_starts = check_int("n_starts", n_starts, minimum=1)
-    chunk, seed, patience, checkpoint_every = check_run_settings(chunk, seed, patience, learning_rate, tol,
-                                                                 checkpoint, checkpoint_every)
-
+    run = check_run_settings(steps=steps, n_starts=n_starts, chunk=chunk, seed=seed, patience=patience,
+                             learning_rate=learning_rate, tol=tol, checkpoint=checkpoint,
+                             checkpoint_every=checkpoint_every, optimizer=optimizer, optimizer_name=optimizer_name,
+                             default_learning_rate=0.05)
+    for what, names in (("free", free), ("fixed", fixed)):
+        if isinstance(names, str):
+            raise TypeError(f"{what} must be a sequence of parameter names, got the string {names!r} "
+                            f"(write {what}=({names!r},))")
     free = tuple(DEFAULT_FREE if free is None else free)
     for name in tuple(free) + tuple(fixed):
         if name not in PARAM_NAMES:
@@ -485,6 +510,9 @@ def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None
     if not free:
         raise ValueError("no parameter left to tune: free minus fixed is empty")
 
+    for nm, v in (("zeta", zeta), ("eta", eta), ("gamma", gamma), ("omega_r", omega_r), ("kappa", kappa),
+                  ("omega_f", omega_f), ("gain_db", gain_db), ("max_corner", max_corner)):
+        check_real(nm, v, optional=True)
     # start point (paper design steps 5-7 where not given)
     z0, e0 = _default_start(wl, wh, beta)
     zeta = z0 if zeta is None else zeta
@@ -536,38 +564,14 @@ def tune_cglp(omega_l, omega_h, beta, M: int | None = None, N: int | None = None
 
     u0 = prob.to_u(start)
     mask = np.array([1.0 if n in free else 0.0 for n in PARAM_NAMES])
-    key = jax.random.PRNGKey(seed)
-    U0 = np.asarray(u0[None, :] + np.asarray(jax.random.normal(key, (n_starts, 6))) * _SPREAD * mask)
-    U0[0] = u0
-
-    loss = prob  # hashable by value: repeated runs of one problem reuse the compiled chunk
     start_error = f"the loss is NaN/inf at the start point {start} (M={M}, N={N}); choose another start"
 
-    config = dict(kind="tune_cglp", problem=prob.config(), start=start, free=list(free), steps=steps,
-                  n_starts=n_starts, learning_rate=float(learning_rate), seed=seed, tol=tol, patience=patience,
-                  chunk=chunk)
-
-    state = None
-    if resume is not None:
-        state = _load_checkpoint(resume, config)
-
-    last_ckpt = [state.step if state is not None else 0]
-
-    def on_chunk(st: EngineState):
-        if checkpoint is not None and checkpoint_every is not None and st.step - last_ckpt[0] >= checkpoint_every:
-            write_checkpoint(checkpoint, config, st)
-            last_ckpt[0] = st.step
-
-    try:
-        st = minimize(loss, U0, mask, steps=steps, learning_rate=learning_rate, chunk=chunk, tol=tol,
-                      patience=patience, state=state, callback=callback, on_chunk=on_chunk, start_error=start_error)
-    except Interrupted as exc:
-        if checkpoint is not None:
-            write_checkpoint(checkpoint, config, exc.state)
-        raise TuneInterrupted(_result(prob, exc.state, start, free, config)) from None
-    if checkpoint is not None and checkpoint_every is not None:
-        write_checkpoint(checkpoint, config, st)
-    return _result(prob, st, start, free, config)
+    problem = dict(kind="tune_cglp", problem=prob.config(), start=start, free=list(free))
+    session = TuningSession(
+        run, prob, u0, mask, _SPREAD * mask, problem,  # prob: hashable by value, so repeated runs reuse the chunk
+        lambda st: _result(prob, st, start, free, session.config), start_error=start_error, resume=resume,
+        name="tune_cglp")
+    return session
 
 
 def _result(prob: _Problem, st: EngineState, start, free, config) -> TuneResult:
@@ -585,37 +589,9 @@ def _result(prob: _Problem, st: EngineState, start, free, config) -> TuneResult:
     df = dict(omega_l=prob.omega_l, M=prob.M, N=prob.N, xp=np)
     metrics = df_metrics(w, cglp_df(w, *(p[k] for k in PARAM_NAMES), **df), prob.beta)
     m0 = df_metrics(w, cglp_df(w, *(start[k] for k in PARAM_NAMES), **df), prob.beta)
-    failed = int((~st.alive).sum())
-    if failed:
-        warnings.warn(f"tune_cglp: {failed} of {len(st.alive)} starts hit a NaN/inf loss and were frozen",
-                      RuntimeWarning, stacklevel=3)
+    failed = int((~st.alive).sum())  # (the session warns about them)
     return TuneResult(**p, M=prob.M, N=prob.N, omega_l=prob.omega_l, omega_h=prob.omega_h, beta=prob.beta,
                       loss=best, start_loss=loss0, history=tuple(st.history), metrics=metrics, start_metrics=m0,
                       start=dict(start), free=tuple(free), loss_terms=terms, start_loss_terms=start_terms,
                       steps=st.step, status=st.status,
                       seed=config["seed"], n_starts=config["n_starts"], failed_starts=failed, config=config)
-
-
-def write_checkpoint(path, config: dict, st: EngineState):
-    """Atomically write ``{version, config, state}`` to ``path``."""
-    atomic_write_json(path, {"version": CHECKPOINT_VERSION, "config": config, "state": st.to_json()})
-
-
-def _load_checkpoint(resume, config: dict) -> EngineState:
-    d = read_json(resume) if not isinstance(resume, Mapping) else resume
-    if not isinstance(d, Mapping) or d.get("version") != CHECKPOINT_VERSION or "state" not in d:
-        raise ValueError(f"{resume}: not a cloc_jax tuner checkpoint (version {CHECKPOINT_VERSION})")
-    old = d.get("config", {})
-    diffs = [k for k in sorted(set(old) | set(config)) if _canon(old.get(k)) != _canon(config.get(k))]
-    if diffs:
-        raise ValueError(f"checkpoint {resume} was written for a different tuning problem; differing settings: "
-                         f"{diffs}")
-    return EngineState.from_json(d["state"])
-
-
-def _canon(v):
-    import json
-
-    from ._checkpoint import to_jsonable
-
-    return json.dumps(to_jsonable(v), sort_keys=True)

@@ -1,15 +1,20 @@
-"""The optimizer loop shared by the tuners: several starts at once, Adam, chunks, checkpoints.
+"""The optimizer loop shared by the tuners: several starts at once, optax, chunks, checkpoints.
 
 ``minimize(loss, U0, mask, ...)`` minimises ``loss(u)`` (``u`` a 1-D unconstrained vector)
-from every row of ``U0`` at once (``jax.vmap``), with ``optax.adam`` on a warm-up + cosine
-schedule. Entries of ``u`` where ``mask == 0`` are held fixed (their gradient is zeroed and
-their update discarded).
+from every row of ``U0`` at once, with an optax optimizer (default :func:`make_optimizer`:
+Adam on a warm-up + cosine schedule). Entries of ``u`` where ``mask == 0`` are held fixed
+(their gradient is zeroed and their update discarded).
+
+The value and gradient over all starts is ``jax.vmap(jax.value_and_grad(loss))`` unless the
+caller gives ``value_and_grad``, a function ``U (S, P) -> (loss (S,), grad (S, P))``: an
+objective that is cheaper batched by hand (one batched simulation for every start) plugs in
+there, and the rest of the loop does not change.
 
 The loop runs in jitted chunks of ``chunk`` steps (``lax.scan``); between chunks it reports
-progress, checks early stopping and hands the state to ``on_chunk`` (where the caller
-writes checkpoints). A partial last chunk is masked, never recompiled, so every run of a
-problem executes the same compiled chunk and a run resumed from a checkpoint reproduces
-the uninterrupted run exactly.
+progress, checks early stopping and hands the state to ``on_chunk`` (where the session of
+:mod:`cloc_jax._tune_session` writes checkpoints). A partial last chunk is masked, never
+recompiled, so every run of a problem executes the same compiled chunk and a run resumed from
+a checkpoint reproduces the uninterrupted run exactly.
 
 A start whose loss or gradient turns NaN/inf is frozen at its last finite point and
 reported (``alive``); if every start fails, :class:`FloatingPointError` is raised.
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable
 
 import jax
@@ -26,29 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._validate import check_int, check_positive
+__all__ = ["EngineState", "Interrupted", "check_state", "initial_state", "make_optimizer", "minimize"]
 
-__all__ = ["EngineState", "Interrupted", "check_run_settings", "make_optimizer", "minimize"]
-
-
-def check_run_settings(chunk, seed, patience, learning_rate, tol, checkpoint, checkpoint_every):
-    """Validate the optimizer-loop settings shared by the tuners; returns ``(chunk, seed,
-    patience, checkpoint_every)`` as ints (``checkpoint_every`` may stay ``None``)."""
-    chunk = check_int("chunk", chunk, minimum=1)
-    seed = check_int("seed", seed, minimum=0)
-    patience = check_int("patience", patience, minimum=1)
-    check_positive("learning_rate", learning_rate)
-    if tol is not None:
-        check_positive("tol", tol)
-    if checkpoint_every is not None:
-        checkpoint_every = check_int("checkpoint_every", checkpoint_every, minimum=1)
-        if checkpoint is None:
-            raise ValueError("checkpoint_every needs checkpoint= (the file to write)")
-    return chunk, seed, patience, checkpoint_every
+_STATUSES = ("running", "interrupted", "max_steps", "converged")
 
 
-def make_optimizer(learning_rate: float, steps: int):
-    """Adam on a linear warm-up (5 % of the steps) then cosine decay to 1 % of the peak."""
+def make_optimizer(learning_rate: float, steps: int) -> optax.GradientTransformation:
+    """The tuners' default optimizer: Adam on a linear warm-up (5 % of the steps, from 10 % of
+    the peak) then cosine decay to 1 % of the peak ``learning_rate`` at ``steps``."""
     warm = max(1, steps // 20)
     sched = optax.warmup_cosine_decay_schedule(
         init_value=0.1 * learning_rate, peak_value=learning_rate, warmup_steps=warm,
@@ -58,7 +49,7 @@ def make_optimizer(learning_rate: float, steps: int):
 
 @dataclasses.dataclass
 class EngineState:
-    """Everything needed to continue a run (see :mod:`cloc_jax._checkpoint`)."""
+    """Everything needed to continue a run (written to checkpoints by :meth:`to_json`)."""
 
     step: int
     U: np.ndarray  # (starts, params) current parameters
@@ -85,27 +76,139 @@ class EngineState:
         }
 
     @classmethod
-    def from_json(cls, d: dict) -> EngineState:
-        try:
-            leaves = [np.asarray(a["data"], dtype=a["dtype"]).reshape(a["shape"]) for a in d["opt_leaves"]]
-            return cls(
-                step=int(d["step"]),
-                U=np.asarray(d["U"], dtype=np.float64),
-                opt_leaves=leaves,
-                best_loss=np.asarray([np.inf if v is None else v for v in d["best_loss"]], dtype=np.float64),
-                best_U=np.asarray(d["best_U"], dtype=np.float64),
-                alive=np.asarray(d["alive"], dtype=bool),
-                history=[float(v) for v in d["history"]],
-                status=str(d.get("status", "running")),
-                start_losses=[np.nan if v is None else float(v) for v in d.get("start_losses", [])],
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"checkpoint state is incomplete or malformed ({exc!r})") from None
+    def from_json(cls, d) -> EngineState:
+        """Parse :meth:`to_json`'s dict; ValueError naming the entry that is missing or of the
+        wrong type (shapes against the problem are :func:`check_state`'s job)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"'state' must be a JSON object, got {type(d).__name__}")
+        missing = [k for k in ("step", "U", "opt_leaves", "best_loss", "best_U", "alive", "history") if k not in d]
+        if missing:
+            raise ValueError(f"'state' lacks {missing}")
+        step = d["step"]
+        if isinstance(step, bool) or not isinstance(step, int):
+            raise ValueError(f"'step' must be an integer, got {step!r}")
+        if not isinstance(d["opt_leaves"], list):
+            raise ValueError("'opt_leaves' must be a list")
+        leaves = [_leaf(i, a) for i, a in enumerate(d["opt_leaves"])]
+        status = d.get("status", "running")
+        if status not in _STATUSES:
+            raise ValueError(f"'status' must be one of {_STATUSES}, got {status!r}")
+        return cls(
+            step=step,
+            U=_numbers("U", d["U"]),
+            opt_leaves=leaves,
+            best_loss=_numbers("best_loss", d["best_loss"], none_is=np.inf),
+            best_U=_numbers("best_U", d["best_U"]),
+            alive=_bools("alive", d["alive"]),
+            history=list(_numbers("history", d["history"])),
+            status=status,
+            start_losses=list(_numbers("start_losses", d.get("start_losses", []), none_is=np.nan)),
+        )
 
     @property
     def best_index(self) -> int:
         bl = np.where(np.isfinite(self.best_loss), self.best_loss, np.inf)
         return int(np.argmin(bl))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _numbers(name, v, none_is=None) -> np.ndarray:
+    """A (nested) JSON list of numbers (``None`` read as ``none_is`` where allowed) as float64."""
+    def walk(x):
+        if isinstance(x, list):
+            return [walk(y) for y in x]
+        if x is None and none_is is not None:
+            return none_is
+        if not _is_number(x):
+            raise ValueError(f"{name!r} must hold numbers only, found {x!r}")
+        try:
+            return float(x)
+        except OverflowError:
+            raise ValueError(f"{name!r} must hold numbers only, found {x!r}") from None
+
+    if not isinstance(v, list):
+        raise ValueError(f"{name!r} must be a list, got {type(v).__name__}")
+    try:
+        return np.asarray(walk(v), dtype=np.float64)
+    except ValueError as exc:  # ragged nesting
+        if "must hold" in str(exc):
+            raise
+        raise ValueError(f"{name!r} is not a rectangular array ({exc})") from None
+
+
+def _bools(name, v) -> np.ndarray:
+    if not isinstance(v, list) or not all(isinstance(x, bool) for x in v):
+        raise ValueError(f"{name!r} must be a list of true/false")
+    return np.asarray(v, dtype=bool)
+
+
+def _leaf(i, a) -> np.ndarray:
+    if not isinstance(a, dict) or not {"dtype", "shape", "data"} <= set(a):
+        raise ValueError(f"'opt_leaves'[{i}] must be an object with dtype, shape and data")
+    try:
+        dtype = np.dtype(a["dtype"])
+    except TypeError:
+        raise ValueError(f"'opt_leaves'[{i}] has an unknown dtype {a['dtype']!r}") from None
+    shape = a["shape"]
+    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                              for s in shape):
+        raise ValueError(f"'opt_leaves'[{i}] shape must be a list of sizes, got {shape!r}")
+    data = a["data"]
+    if not isinstance(data, list) or len(data) != math.prod(shape):
+        raise ValueError(f"'opt_leaves'[{i}] must hold {math.prod(shape)} values for shape {shape}")
+    if dtype.kind == "b":
+        return _bools(f"opt_leaves[{i}]", data).reshape(shape)
+    if np.issubdtype(dtype, np.integer):  # counts and raw PRNG keys: exact, not through float64
+        if not all(isinstance(x, int) and not isinstance(x, bool) for x in data):
+            raise ValueError(f"'opt_leaves'[{i}] ({dtype}) must hold integers only")
+        try:
+            return np.asarray(data, dtype=dtype).reshape(shape)
+        except OverflowError:
+            raise ValueError(f"'opt_leaves'[{i}] holds a value outside {dtype}") from None
+    if not np.issubdtype(dtype, np.floating):
+        raise ValueError(f"'opt_leaves'[{i}] has dtype {dtype}; optimizer states hold integers, floats or bools")
+    return _numbers(f"opt_leaves[{i}]", data, none_is=np.nan).astype(dtype).reshape(shape)
+
+
+def initial_state(U0, optimizer: optax.GradientTransformation) -> EngineState:
+    """The state at step 0: every start alive at its row of ``U0``, the optimizer's fresh state."""
+    U0 = jnp.asarray(U0, jnp.float64)
+    leaves = jax.tree_util.tree_leaves(optimizer.init(U0))
+    return EngineState(0, np.asarray(U0), [np.asarray(a) for a in leaves], np.full(U0.shape[0], np.inf),
+                       np.asarray(U0), np.ones(U0.shape[0], bool), [])
+
+
+def check_state(state: EngineState, fresh: EngineState, steps: int) -> None:
+    """ValueError unless ``state`` can continue the run whose step-0 state is ``fresh``: the same
+    shapes and optimizer-state leaves, ``0 <= step <= steps``, one history entry per step, finite
+    parameters and at least one live start. The message says what differs."""
+    S, P = fresh.U.shape
+    if not 0 <= state.step <= steps:
+        raise ValueError(f"step must lie in [0, {steps}] (the run's steps), got {state.step}")
+    for name, want in (("U", (S, P)), ("best_U", (S, P)), ("best_loss", (S,)), ("alive", (S,))):
+        got = np.shape(getattr(state, name))
+        if got != want:
+            raise ValueError(f"{name!r} has shape {got}, this run needs {want} ({S} starts x {P} parameters)")
+    if len(state.history) != state.step:
+        raise ValueError(f"'history' has {len(state.history)} entries for {state.step} steps (one per step)")
+    if len(state.start_losses) not in ((0, S) if state.step == 0 else (S,)):
+        raise ValueError(f"'start_losses' has {len(state.start_losses)} entries, expected {S}")
+    if not (np.all(np.isfinite(state.U)) and np.all(np.isfinite(state.best_U))):
+        raise ValueError("'U' and 'best_U' must be finite")
+    if np.any(np.isnan(state.best_loss)):
+        raise ValueError("'best_loss' must not hold NaN")
+    if not state.alive.any():
+        raise ValueError("every start is marked failed ('alive' all false): nothing to continue")
+    if len(state.opt_leaves) != len(fresh.opt_leaves):
+        raise ValueError(f"'opt_leaves' has {len(state.opt_leaves)} leaves, this run's optimizer state has "
+                         f"{len(fresh.opt_leaves)} (another optimizer?)")
+    for i, (a, b) in enumerate(zip(state.opt_leaves, fresh.opt_leaves)):
+        if np.shape(a) != np.shape(b) or np.asarray(a).dtype != np.asarray(b).dtype:
+            raise ValueError(f"'opt_leaves'[{i}] is {np.asarray(a).dtype}{list(np.shape(a))}, this run's "
+                             f"optimizer needs {np.asarray(b).dtype}{list(np.shape(b))}")
 
 
 class Interrupted(Exception):
@@ -116,18 +219,29 @@ class Interrupted(Exception):
         self.state = state
 
 
+def _build_chunk(loss, mask: tuple, steps: int, chunk: int, opt_key, value_and_grad):
+    """The jitted chunk, cached on its arguments when they are hashable: ``loss`` should be
+    hashable by value (e.g. a bound method of a frozen dataclass) for repeated runs to reuse it;
+    ``opt_key`` is ``("default", learning_rate)`` or the optimizer itself."""
+    try:
+        return _build_chunk_cached(loss, mask, steps, chunk, opt_key, value_and_grad)
+    except TypeError:  # an unhashable loss or optimizer: compiled for this run only
+        return _build_chunk_cached.__wrapped__(loss, mask, steps, chunk, opt_key, value_and_grad)
+
+
 @functools.lru_cache(maxsize=32)
-def _build_chunk(loss: Callable, mask: tuple, steps: int, chunk: int, learning_rate: float):
-    """The jitted chunk, cached on (loss, mask, steps, chunk, learning rate): ``loss`` should be
-    hashable by value (e.g. a bound method of a frozen dataclass) for repeated runs to reuse it."""
-    opt = make_optimizer(learning_rate, steps)
-    vg = jax.vmap(jax.value_and_grad(loss))
+def _build_chunk_cached(loss, mask: tuple, steps: int, chunk: int, opt_key, value_and_grad):
+    opt = _optimizer(opt_key, steps)
+    vg = jax.vmap(jax.value_and_grad(loss)) if value_and_grad is None else value_and_grad
     mask = jnp.asarray(mask, jnp.float64)
 
     def body(carry, _):
         step, U, st, best_l, best_U, alive = carry
         active = step < steps
         lval, g = vg(U)
+        if jnp.shape(lval) != U.shape[:1] or jnp.shape(g) != U.shape:
+            raise ValueError(f"value_and_grad must map U {U.shape} to (loss {U.shape[:1]}, grad {U.shape}), got "
+                             f"shapes {jnp.shape(lval)} and {jnp.shape(g)}")
         ok = jnp.isfinite(lval) & jnp.all(jnp.isfinite(g), axis=1)
         alive_now = alive & (ok | ~active)
         g = jnp.where(alive_now[:, None], g * mask, 0.0)
@@ -148,26 +262,37 @@ def _build_chunk(loss: Callable, mask: tuple, steps: int, chunk: int, learning_r
     return run_chunk
 
 
-def minimize(loss: Callable, U0, mask, *, steps: int, learning_rate: float = 0.05, chunk: int = 50,
-             tol: float | None = None, patience: int = 200, state: EngineState | None = None,
-             callback: Callable | None = None, on_chunk: Callable | None = None,
-             start_error: str = "the loss is NaN/inf at the start point") -> EngineState:
+def _optimizer(opt_key, steps):
+    if isinstance(opt_key, tuple) and len(opt_key) == 2 and opt_key[0] == "default":
+        return make_optimizer(opt_key[1], steps)
+    return opt_key
+
+
+def minimize(loss: Callable | None, U0, mask, *, steps: int, learning_rate: float = 0.05,
+             optimizer: optax.GradientTransformation | None = None, chunk: int = 50, tol: float | None = None,
+             patience: int = 200, state: EngineState | None = None, callback: Callable | None = None,
+             on_chunk: Callable | None = None, start_error: str = "the loss is NaN/inf at the start point",
+             value_and_grad: Callable | None = None) -> EngineState:
     """Minimise ``loss`` from every row of ``U0``; returns the final :class:`EngineState`.
 
-    ``tol``: stop early when the best loss fell by less than ``tol * |best|`` over the last
-    ``patience`` steps (checked between chunks). ``state``: continue from a checkpointed
-    state. ``callback(step, steps, best_loss)`` and ``on_chunk(state)`` run between chunks.
-    A non-finite loss at step 0 of row 0 (the caller's start point) raises
+    ``optimizer``: any optax transformation (default :func:`make_optimizer` ``(learning_rate,
+    steps)``; ``learning_rate`` is used by the default only). ``tol``: stop early when the best
+    loss fell by less than ``tol * |best|`` over the last ``patience`` steps (checked between
+    chunks). ``state``: continue from a checkpointed state. ``callback(step, steps,
+    best_loss)`` and ``on_chunk(state)`` run between chunks. ``value_and_grad``: ``U (S, P) ->
+    (loss (S,), grad (S, P))`` used instead of ``jax.vmap(jax.value_and_grad(loss))`` (``loss``
+    may then be None). A non-finite loss at step 0 of row 0 (the caller's start point) raises
     ``ValueError(start_error)``.
     """
+    if loss is None and value_and_grad is None:
+        raise ValueError("minimize needs loss or value_and_grad")
     U0 = jnp.asarray(U0, jnp.float64)
-    opt = make_optimizer(learning_rate, steps)
+    opt_key = ("default", float(learning_rate)) if optimizer is None else optimizer
+    opt = _optimizer(opt_key, steps)
     treedef = jax.tree_util.tree_structure(opt.init(U0))
-    run_chunk = _build_chunk(loss, tuple(float(m) for m in np.asarray(mask)), steps, chunk, float(learning_rate))
+    run_chunk = _build_chunk(loss, tuple(float(m) for m in np.asarray(mask)), steps, chunk, opt_key, value_and_grad)
     if state is None:
-        st0 = opt.init(U0)
-        state = EngineState(0, np.asarray(U0), jax.tree_util.tree_leaves(st0),
-                            np.full(U0.shape[0], np.inf), np.asarray(U0), np.ones(U0.shape[0], bool), [])
+        state = initial_state(U0, opt)
     leaves = [jnp.asarray(a) for a in state.opt_leaves]
     st = jax.tree_util.tree_unflatten(treedef, leaves)
     carry = (jnp.asarray(state.step, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),

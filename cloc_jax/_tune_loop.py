@@ -1,11 +1,13 @@
 """Gradient tuning of a reset loop against frequency- and time-domain objectives.
 
-``tune_loop(builder, objective, params)`` runs Adam (the engine of :mod:`cloc_jax._tune_engine`)
-on named parameters. ``builder(p)`` maps a dict of parameter values (JAX scalars) to a
-:class:`cloc_jax.Loop` or to a dict of named loops (e.g. one controller at several bandwidths,
-kp rescaled for each); a plain ``Loop`` is accepted too, with ``kp`` (and ``gamma`` of a
-one-state reset element) as its parameters. ``objective`` is a :class:`LoopObjective`: a
-weighted sum of terms, each a pure jnp function of the parameters and the loops:
+``tune_loop(builder, objective, params)`` runs an optax optimizer (default Adam on a schedule)
+on named parameters, through the tuning session of :mod:`cloc_jax._tune_session` (starts,
+checkpoints, resume, Ctrl-C; the same as :func:`cloc_jax.tune_cglp`). ``builder(p)`` maps a
+dict of parameter values (JAX scalars) to a :class:`cloc_jax.Loop` or to a dict of named loops
+(e.g. one controller at several bandwidths, kp rescaled for each); a plain ``Loop`` is accepted
+too, with ``kp`` (and ``gamma`` of a one-state reset element) as its parameters. ``objective``
+is a :class:`LoopObjective`: a weighted sum of terms, each a pure jnp function of the
+parameters and the loops:
 
 - :class:`PhaseSlopeTerm`: the CgLp phase-slope loss of :func:`cloc_jax.tune_cglp` (the
   parameters ``zeta, eta, gamma, omega_r, kappa, omega_f`` and optionally ``omega_l``);
@@ -39,14 +41,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checkpoint import CHECKPOINT_VERSION, atomic_write_json, read_json
 from ._closed_loop import closed_loop
 from ._loop import Loop
 from ._metrics import itae
 from ._references import Reference
 from ._simulate import flow_bits, simulate_arrays
 from ._tune_cglp import _make_problem
-from ._tune_engine import EngineState, Interrupted, check_run_settings, minimize
+from ._tune_engine import EngineState
+from ._tune_session import TuneInterrupted, TuningSession, check_real, check_run_settings
 from ._validate import check_int, check_positive, check_range, require_x64
 
 __all__ = [
@@ -708,9 +710,9 @@ class LoopTuneResult:
     terms, start_terms : dict
         Term name -> unweighted term value at ``params`` and at ``start``.
     history : tuple of float
-        Per Adam step, the smallest current loss over the live starts.
+        Per optimizer step, the smallest current loss over the live starts.
     steps : int
-        Adam steps done (those of a resumed checkpoint included).
+        Optimizer steps done (those of a resumed checkpoint included).
     status : str
         ``"max_steps"``, ``"converged"`` (``tol`` met) or ``"interrupted"``.
     free : tuple of str
@@ -741,19 +743,8 @@ class LoopTuneResult:
                     status=self.status, free=list(self.free))
 
 
-class LoopTuneInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`tune_loop`; ``.result`` is the best so far.
-
-    Parameters
-    ----------
-    result : LoopTuneResult
-        The best parameters up to the last completed chunk (``status == "interrupted"``),
-        written to the checkpoint first when one was asked for.
-    """
-
-    def __init__(self, result):
-        super().__init__("tuning interrupted")
-        self.result = result
+# one interrupt class for every tuner (``except cloc_jax.TuneInterrupted`` catches tune_loop's too)
+LoopTuneInterrupted = TuneInterrupted
 
 
 def _as_dict(out) -> dict:
@@ -859,9 +850,10 @@ def _jitted_values(fn: LoopObjectiveFunction):
 
 
 def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequence[str] = (), steps: int = 60,
-              learning_rate: float = 0.03, n_starts: int = 1, spread: float = 0.1, seed: int = 0,
-              tol: float | None = None, patience: int = 20, chunk: int = 5, callback: Callable | None = None,
-              checkpoint=None, checkpoint_every: int | None = None, resume=None) -> LoopTuneResult:
+              learning_rate: float | None = None, optimizer=None, optimizer_name=None, n_starts: int = 1,
+              spread: float = 0.1, seed: int = 0, tol: float | None = None, patience: int = 20, chunk: int = 5,
+              callback: Callable | None = None, checkpoint=None, checkpoint_every: int | None = None,
+              resume=None) -> LoopTuneResult:
     """Tune loop parameters by gradient descent on ``objective``.
 
     Parameters
@@ -878,10 +870,16 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
         Names of ``params`` held at their start values (default none); at least one name
         must stay free.
     steps : int
-        Adam steps, >= 1; default 60.
-    learning_rate : float
-        Peak Adam learning rate in the unconstrained coordinates of :class:`Param`, > 0;
-        default 0.03.
+        Optimizer steps, >= 1; default 60.
+    learning_rate : float, optional
+        Peak learning rate of the default optimizer (Adam on a warm-up + cosine schedule, as
+        :func:`cloc_jax.tune_cglp`) in the unconstrained coordinates of :class:`Param`, > 0;
+        default 0.03. Not allowed with ``optimizer``.
+    optimizer : optax.GradientTransformation, optional
+        Any optax optimizer, used instead of the default; default None.
+    optimizer_name : str, optional
+        A name for a custom ``optimizer`` (required with ``checkpoint`` or ``resume``), as in
+        :func:`cloc_jax.tune_cglp`.
     chunk : int
         Steps per jitted chunk, >= 1 (default 5): progress, checkpoints, early stopping and
         Ctrl-C act between chunks.
@@ -894,7 +892,8 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
         Seed of those draws (``jax.random.PRNGKey(seed)``), >= 0; default 0.
     tol, patience, callback, checkpoint, checkpoint_every, resume
         As in :func:`cloc_jax.tune_cglp` (defaults ``tol=None``, else > 0; ``patience=20``,
-        >= 1); ``checkpoint_every`` (>= 1) needs ``checkpoint``.
+        >= 1); ``checkpoint_every`` (>= 1) needs ``checkpoint``; a resume follows the one
+        rule of :mod:`cloc_jax._tune_session` (the same configuration, a state that fits).
 
     Returns
     -------
@@ -905,23 +904,30 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
     ValueError
         A setting outside its range, no or unknown parameter names, every name fixed, a
         start outside its bounds, a bad term setting, a NaN/inf objective at the start point,
-        a checkpoint of another problem.
+        ``learning_rate`` with ``optimizer``, a checkpoint of another problem or with contents
+        that do not fit the run.
     TypeError
         ``loop_builder_or_loop`` neither a ``Loop`` nor a callable, or a builder that does not
-        return a ``Loop`` or a dict of them.
+        return a ``Loop`` or a dict of them; ``optimizer`` not an
+        ``optax.GradientTransformation``; a count that is not an int.
     FloatingPointError
         The loss or its gradient became NaN/inf at every start.
-    cloc_jax.LoopTuneInterrupted
-        On Ctrl-C; ``.result`` is the best :class:`LoopTuneResult` so far (checkpointed if asked).
+    cloc_jax.TuneInterrupted
+        On Ctrl-C (``cloc_jax.LoopTuneInterrupted`` is the same class); ``.result`` is the
+        best :class:`LoopTuneResult` so far (checkpointed if asked).
     """
     require_x64("tune_loop")
-    steps = check_int("steps", steps, minimum=1)
-    n_starts = check_int("n_starts", n_starts, minimum=1)
-    chunk, seed, patience, checkpoint_every = check_run_settings(chunk, seed, patience, learning_rate, tol,
-                                                                 checkpoint, checkpoint_every)
+    run = check_run_settings(steps=steps, n_starts=n_starts, chunk=chunk, seed=seed, patience=patience,
+                             learning_rate=learning_rate, tol=tol, checkpoint=checkpoint,
+                             checkpoint_every=checkpoint_every, optimizer=optimizer, optimizer_name=optimizer_name,
+                             default_learning_rate=0.03)
+    spread = check_real("spread", spread)
     check_range("spread", spread, 0.0, float("inf"), hi_open=True)
-    if not params:
-        raise ValueError("params must name at least one parameter")
+    if not isinstance(params, Mapping) or not params:
+        raise ValueError("params must be a mapping that names at least one parameter")
+    if isinstance(fixed, str):
+        raise TypeError(f"fixed must be a sequence of parameter names, got the string {fixed!r} "
+                        f"(write fixed=({fixed!r},))")
     specs = {str(k): _as_param(str(k), v) for k, v in params.items()}
     bad = [n for n in fixed if n not in specs]
     if bad:
@@ -934,28 +940,8 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
     builder, objective, to_p, u0 = fn.builder, fn.objective, fn.to_p, fn.u0
     start = {n: float(specs[n].start) for n in names}
     mask = np.array([1.0 if n in free else 0.0 for n in names])
-    U0 = np.asarray(u0[None, :] + spread * np.asarray(jax.random.normal(jax.random.PRNGKey(seed),
-                                                                         (n_starts, len(names)))) * mask)
-    U0[0] = u0
-    config = dict(kind="tune_loop", params={n: dataclasses.asdict(specs[n]) for n in names}, free=list(free),
-                  objective=repr(objective), steps=steps, learning_rate=float(learning_rate), n_starts=n_starts,
-                  spread=float(spread), seed=seed, tol=tol, patience=patience, chunk=chunk)
-    state = None
-    if resume is not None:
-        d = read_json(resume) if not isinstance(resume, Mapping) else resume
-        if d.get("version") != CHECKPOINT_VERSION or d.get("config") != json_roundtrip(config):
-            raise ValueError(f"checkpoint {resume} was written for a different tuning problem (or another version)")
-        state = EngineState.from_json(d["state"])
-    last = [state.step if state is not None else 0]
-
-    def write(st):
-        atomic_write_json(checkpoint, {"version": CHECKPOINT_VERSION, "config": config, "state": st.to_json()})
-
-    def on_chunk(st):
-        if checkpoint is not None and checkpoint_every is not None and st.step - last[0] >= checkpoint_every:
-            write(st)
-            last[0] = st.step
-
+    problem = dict(kind="tune_loop", params={n: dataclasses.asdict(specs[n]) for n in names}, free=list(free),
+                   objective=repr(objective), spread=spread)
     vals_jit = _jitted_values(fn)
 
     def result(st: EngineState) -> LoopTuneResult:
@@ -967,22 +953,7 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
         return LoopTuneResult(p, dict(start), tot[0], tot[1], both[0], both[1], tuple(st.history), st.step,
                               st.status, free, builder)
 
-    try:
-        st = minimize(fn, U0, mask, steps=steps, learning_rate=learning_rate, chunk=chunk, tol=tol,
-                      patience=patience, state=state, callback=callback, on_chunk=on_chunk,
-                      start_error=f"the loop objective is NaN/inf at the start point {start}")
-    except Interrupted as exc:
-        if checkpoint is not None:
-            write(exc.state)
-        raise LoopTuneInterrupted(result(exc.state)) from None
-    if checkpoint is not None and checkpoint_every is not None:
-        write(st)
-    return result(st)
-
-
-def json_roundtrip(obj):
-    import json
-
-    from ._checkpoint import to_jsonable
-
-    return json.loads(json.dumps(to_jsonable(obj)))
+    session = TuningSession(run, fn, u0, mask, spread * mask, problem, result,
+                            start_error=f"the loop objective is NaN/inf at the start point {start}", resume=resume,
+                            name="tune_loop")
+    return session.run(callback)

@@ -160,3 +160,129 @@ def test_cli_bad_config_and_resume_folder(tmp_path, capsys):
     assert "invalid TOML" in capsys.readouterr().err
     assert main(["tune", "--resume", str(tmp_path), "--quiet"]) == 2
     assert "no run.json" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- fault paths (issues 12, 13)
+@pytest.fixture
+def stopped_run(tmp_path, monkeypatch):
+    """A run in DIR stopped by Ctrl-C at step 100 of 150 (run.json and checkpoint.json there)."""
+    out = tmp_path / "run"
+    orig = tune_cli._Progress.__call__
+
+    def ctrl_c(self, step, steps, loss):
+        orig(self, step, steps, loss)
+        if step >= 100:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(tune_cli._Progress, "__call__", ctrl_c)
+    assert main(BASE + ["--max-steps", "150", "--checkpoint-every", "50", "--no-plots", "--out", str(out)]) == 130
+    monkeypatch.setattr(tune_cli._Progress, "__call__", orig)
+    return out
+
+
+@pytest.mark.parametrize("extra, toml", [
+    (["--M", "5", "--N", "4"], None),  # M > N
+    ([], "M = 4.5\n"),
+    (["--gamma", "3"], None),
+    (["--checkpoint-every", "0"], None),
+])
+def test_failed_start_next_to_an_existing_run_writes_nothing(stopped_run, tmp_path, capsys, extra, toml):
+    before = {p.name: p.read_bytes() for p in stopped_run.iterdir()}
+    argv = ["tune", "--out", str(stopped_run), "--quiet", "--no-plots"]
+    if toml is None:
+        argv += ["--omega-l", "1", "--omega-h", "10", "--beta", "0.4", "--M", "4", "--N", "4", *extra]
+    else:
+        cfg = tmp_path / "bad.toml"
+        cfg.write_text("omega_l = 1.0\nomega_h = 10.0\nbeta = 0.4\nN = 4\n" + toml)
+        argv += ["--config", str(cfg)]
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in stopped_run.iterdir()} == before  # run.json untouched
+    # and the stopped run still resumes to the end
+    assert main(["tune", "--resume", str(stopped_run), "--quiet", "--no-plots"]) == 0
+    assert _strict_json(stopped_run / "tuned.json")["steps"] == 150
+
+
+@pytest.mark.parametrize("toml, match", [
+    ("max_steps = 10.7\n", "max_steps must be an integer, got 10.7 (float)"),
+    ("seed = true\n", "seed must be an integer, got True (bool)"),
+    ("beta = \"0.4\"\n", "beta must be a number, got '0.4' (str)"),
+    ("band_hz = [1.0]\n", "band_hz must be two numbers"),
+    ("free = [\"zeta\", 3]\n", "free must be a list of names"),
+    ("[start]\ngamma = \"x\"\n", "[start] gamma must be a number"),
+])
+def test_toml_value_types_are_named(tmp_path, capsys, toml, match):
+    cfg = tmp_path / "t.toml"
+    cfg.write_text("omega_l = 1.0\nomega_h = 10.0\n" + ("beta = 0.4\n" if "beta" not in toml else "") + toml)
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and str(cfg) in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_resume_with_broken_files_names_them(stopped_run, capsys):
+    ck = stopped_run / "checkpoint.json"
+    d = _strict_json(ck)
+    d["state"]["step"] = -20000
+    ck.write_text(json.dumps(d))
+    assert main(["tune", "--resume", str(stopped_run), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoint.json" in err and "step must lie in [0, 150]" in err and "Traceback" not in err
+    run_json = stopped_run / "run.json"
+    run_json.write_text(json.dumps({"command": ["cloc-jax", "tune"]}))
+    assert main(["tune", "--resume", str(stopped_run), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "run.json: no 'settings' object" in err and "Traceback" not in err
+    run_json.write_text(json.dumps({"settings": {"omega_l": 1.0, "omega_h": 10.0, "beta": 0.4, "gamma": 3.0}}))
+    assert main(["tune", "--resume", str(stopped_run), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "run.json: gamma must lie in" in err and "Traceback" not in err
+
+
+def test_out_naming_a_file_is_bad_input(tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    assert main(BASE + ["--max-steps", "5", "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "is a file, not a folder" in err and "Traceback" not in err
+    assert f.read_text() == "keep me"
+
+
+def test_ctrl_c_before_the_first_chunk_is_a_clean_stop(tmp_path, capsys, monkeypatch):
+    def interrupted(*a, **k):  # Ctrl-C while the run is being set up
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tune_cli, "resolve", interrupted)
+    try:
+        rc = main(BASE + ["--max-steps", "5", "--out", str(tmp_path / "o")])
+    except KeyboardInterrupt:
+        pytest.fail("the KeyboardInterrupt escaped cloc-jax tune (a traceback for the user)")
+    assert rc == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err
+
+
+def test_ctrl_c_during_the_first_chunk_saves_step_0_and_resumes(tmp_path, capsys, monkeypatch):
+    from cloc_jax import _tune_engine
+
+    real = _tune_engine._build_chunk
+
+    def compiling(*a, **k):  # Ctrl-C while the first chunk compiles
+        def run_chunk(*carry):
+            raise KeyboardInterrupt
+        return run_chunk
+
+    out = tmp_path / "o"
+    args = BASE + ["--max-steps", "150", "--no-plots", "--out", str(out)]
+    monkeypatch.setattr(_tune_engine, "_build_chunk", compiling)
+    assert main(args) == 130
+    err = capsys.readouterr().err
+    assert "--resume" in err and "Traceback" not in err
+    part = _strict_json(out / "tuned.json")
+    assert part["status"] == "interrupted" and part["steps"] == 0 and part["history"] == []
+    assert _strict_json(out / "checkpoint.json")["state"]["step"] == 0
+    monkeypatch.setattr(_tune_engine, "_build_chunk", real)
+    assert main(["tune", "--resume", str(out), "--quiet", "--no-plots"]) == 0
+    assert _strict_json(out / "tuned.json")["steps"] == 150

@@ -18,8 +18,10 @@ The TOML config takes the long option names with underscores (``omega_l``, ``ban
 f2]``, ``beta``, ``M``, ``N``, ``free = [...]``, ``fix = [...]``, ``max_steps``, ``tol``,
 ``seed``, ``n_starts``, ``learning_rate``, ``checkpoint_every``, ``max_corner``, ``gain_db``),
 start values in a ``[start]`` table and loss weights in a ``[weights]`` table; options given
-on the command line override it. Exit status: 0 done, 2 bad input, 130 interrupted (Ctrl-C;
-the best design so far is saved).
+on the command line override it. Values must have their type (an integer setting given as
+``10.7`` is refused, not cut). Every setting, and the checkpoint a ``--resume`` continues, is
+checked before anything is written, so a failed start never spoils the run already in DIR.
+Exit status: 0 done, 2 bad input, 130 interrupted (Ctrl-C; the best design so far is saved).
 """
 
 from __future__ import annotations
@@ -30,9 +32,20 @@ import sys
 import time
 from pathlib import Path
 
-PARAMS = ("zeta", "eta", "gamma", "omega_r", "kappa", "omega_f")
-_CONFIG_KEYS = {"omega_l", "omega_h", "band_hz", "beta", "M", "N", "free", "fix", "start", "weights", "max_steps",
-                "tol", "seed", "n_starts", "learning_rate", "checkpoint_every", "max_corner", "gain_db", "patience"}
+from .._tune_cglp import DEFAULT_FREE
+from .._tune_cglp import PARAM_NAMES as PARAMS
+
+# the TOML keys and the type each value must have
+_REAL, _INT, _NAMES, _TABLE = "a number", "an integer", "a list of names or a comma-separated string", "a table"
+_CONFIG_KEYS = {
+    "omega_l": _REAL, "omega_h": _REAL, "band_hz": "two numbers (Hz)", "beta": _REAL, "M": _INT, "N": _INT,
+    "free": _NAMES, "fix": _NAMES, "start": _TABLE, "weights": _TABLE, "max_steps": _INT, "tol": _REAL,
+    "seed": _INT, "n_starts": _INT, "learning_rate": _REAL, "checkpoint_every": _INT, "max_corner": _REAL,
+    "gain_db": _REAL, "patience": _INT,
+}
+# the keyword arguments of tune_cglp that a run.json's settings may hold
+_SETTINGS_KEYS = {"omega_l", "omega_h", "beta", "M", "N", *PARAMS, "free", "fixed", "weights", "max_corner",
+                  "gain_db", "tol", "steps", "seed", "n_starts", "learning_rate", "patience", "checkpoint_every"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--M", type=int, help="zeros of Q (default: design step 6 from the start point)")
     g.add_argument("--N", type=int, help="poles of Q (default: design step 6, N >= M)")
     g = p.add_argument_group("parameters")
-    g.add_argument("--free", help=f"comma-separated names to tune (default zeta,eta,gamma,omega_r,kappa); "
+    g.add_argument("--free", help=f"comma-separated names to tune (default {','.join(DEFAULT_FREE)}); "
                                   f"names: {','.join(PARAMS)}")
     g.add_argument("--fix", help="comma-separated names to hold at their start values")
     for name in PARAMS:
@@ -83,10 +96,31 @@ def _load_toml(path: Path) -> dict:
         raise _Bad(f"--config: no such file: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise _Bad(f"--config {path}: invalid TOML ({exc})") from None
-    unknown = set(cfg) - _CONFIG_KEYS
+    unknown = set(cfg) - set(_CONFIG_KEYS)
     if unknown:
         raise _Bad(f"--config {path}: unknown key(s) {sorted(unknown)}; allowed {sorted(_CONFIG_KEYS)}")
+    for key, want in _CONFIG_KEYS.items():
+        if key in cfg and not _has_type(cfg[key], want):
+            raise _Bad(f"--config {path}: {key} must be {want}, got {cfg[key]!r} ({type(cfg[key]).__name__})")
+    for table in ("start", "weights"):
+        for k, v in cfg.get(table, {}).items():
+            if not _has_type(v, _REAL):
+                raise _Bad(f"--config {path}: [{table}] {k} must be {_REAL}, got {v!r} ({type(v).__name__})")
     return cfg
+
+
+def _has_type(v, want) -> bool:
+    """TOML values are typed: an integer setting given as 10.7 is refused, not cut to 10."""
+    number = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if want == _REAL:
+        return number
+    if want == _INT:
+        return isinstance(v, int) and not isinstance(v, bool)
+    if want == _NAMES:
+        return isinstance(v, str) or (isinstance(v, list) and all(isinstance(x, str) for x in v))
+    if want == _TABLE:
+        return isinstance(v, dict)
+    return isinstance(v, list) and len(v) == 2 and all(_has_type(x, _REAL) for x in v)  # band_hz
 
 
 def _names(value, what) -> list:
@@ -240,12 +274,39 @@ def _write_result(out: Path, res, kw: dict, argv) -> Path:
     return atomic_write_json(out / "tuned.json", d)
 
 
+def _settings_from(run_file: Path) -> dict:
+    """The settings of a previous run (what ``--resume`` continues), checked: errors name the file."""
+    from .._checkpoint import read_json
+
+    if not run_file.exists():
+        raise _Bad(f"--resume {run_file.parent}: no run.json there (not a cloc-jax tune output folder)")
+    d = read_json(run_file)
+    kw = d.get("settings") if isinstance(d, dict) else None
+    if not isinstance(kw, dict):
+        raise _Bad(f"{run_file}: no 'settings' object (not a run.json written by cloc-jax tune)")
+    unknown = set(kw) - _SETTINGS_KEYS
+    if unknown:
+        raise _Bad(f"{run_file}: unknown setting(s) {sorted(unknown)}; allowed {sorted(_SETTINGS_KEYS)}")
+    return kw
+
+
 def run(args) -> int:
+    """Run ``cloc-jax tune`` (exit status: 0 done, 2 bad input, 130 interrupted)."""
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # outside the session's own handling (imports, setup, writing the results)
+        print("\ncloc-jax tune: interrupted; the files written so far are complete (every write is atomic)",
+              file=sys.stderr)
+        return 130
+
+
+def _run(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .. import TuneInterrupted, tune_cglp
-    from .._checkpoint import atomic_write_json, read_json
+    from .. import TuneInterrupted
+    from .._checkpoint import atomic_write_json
+    from .._tune_cglp import cglp_session
 
     argv = sys.argv[2:] if len(sys.argv) > 2 and sys.argv[1] == "tune" else getattr(args, "_argv", None)
     try:
@@ -254,23 +315,36 @@ def run(args) -> int:
             if args.out is not None and Path(args.out) != out:
                 raise _Bad("--resume continues in its own folder; drop --out (or give the same folder)")
             run_file = out / "run.json"
-            if not run_file.exists():
-                raise _Bad(f"--resume {out}: no run.json there (not a cloc-jax tune output folder)")
-            kw = read_json(run_file)["settings"]
+            kw = _settings_from(run_file)
             ck = out / "checkpoint.json"
             resume = ck if ck.exists() else None
-            if resume is None:
-                print(f"cloc-jax tune: no checkpoint in {out} yet; starting that run from step 0", file=sys.stderr)
         else:
             kw = resolve(args)
             out = args.out if args.out is not None else Path("runs/tune")
             resume = None
-        out.mkdir(parents=True, exist_ok=True)
+        if out.exists() and not out.is_dir():
+            raise _Bad(f"--out {out} is a file, not a folder")
+        # every setting (and the checkpoint being resumed) is checked before anything is written
         if args.resume is None:
-            atomic_write_json(out / "run.json", {"settings": kw, "command": ["cloc-jax", "tune", *(argv or [])]})
+            session = cglp_session(**kw, checkpoint=out / "checkpoint.json")
+        else:
+            try:
+                session = cglp_session(**kw, checkpoint=out / "checkpoint.json")
+            except (ValueError, TypeError) as exc:
+                raise _Bad(f"{run_file}: {exc}") from None
+            if resume is None:
+                print(f"cloc-jax tune: no checkpoint in {out} yet; starting that run from step 0", file=sys.stderr)
+            else:
+                session.resume_from(resume)  # its errors name the checkpoint file
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            if args.resume is None:
+                atomic_write_json(out / "run.json", {"settings": kw, "command": ["cloc-jax", "tune", *(argv or [])]})
+        except OSError as exc:
+            raise _Bad(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
         progress = _Progress(not args.quiet)
         try:
-            res = tune_cglp(**kw, callback=progress, checkpoint=out / "checkpoint.json", resume=resume)
+            res = session.run(progress)
         except TuneInterrupted as exc:
             progress.close()
             path = _write_result(out, exc.result, kw, argv)
