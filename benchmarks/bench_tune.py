@@ -1,7 +1,7 @@
 """The CgLp tuner on the paper's two examples: metrics vs the printed parameters, wall time, and
 the optimizer against scipy's Nelder-Mead on the same loss.
 
-Examples (:func:`cloc_jax._tune_metrics.paper_designs`):
+Examples (:func:`cloc_jax.paper.design.paper_designs`):
 
 - ``s04j``: s^(0.4j) on [1, 10] rad/s, N = M = 4; printed zeta = 3.72, eta = 21.37 (gamma,
   omega_r, omega_f, kappa not printed: 0, omega_l, 10 omega_h, default kappa);
@@ -39,7 +39,7 @@ t0 = time.perf_counter()
 import jax
 jax.config.update("jax_enable_x64", True)
 import cloc_jax
-from cloc_jax._tune_metrics import paper_designs
+from cloc_jax.paper.design import paper_designs
 t_import = time.perf_counter() - t0
 d = paper_designs()[sys.argv[1]]
 steps, starts = int(sys.argv[2]), int(sys.argv[3])
@@ -86,7 +86,7 @@ def nelder_mead(name: str, maxfev: int, start: dict, free_names):
     import scipy.optimize
 
     from cloc_jax._tune_cglp import PARAM_NAMES, _make_problem
-    from cloc_jax._tune_metrics import paper_designs
+    from cloc_jax.paper.design import paper_designs
 
     d = paper_designs()[name]
     wl, wh, beta, M, N = d["omega_l"], d["omega_h"], d["beta"], d["M"], d["N"]
@@ -113,7 +113,7 @@ def nelder_mead(name: str, maxfev: int, start: dict, free_names):
 def run(quick: bool = False) -> dict:
     H.setup()
     import cloc_jax
-    from cloc_jax._tune_metrics import paper_designs
+    from cloc_jax.paper.design import paper_designs
 
     steps, starts = (300, 4) if quick else (2000, 16)
     maxfev = 1500 if quick else 20000

@@ -76,7 +76,7 @@ def _figure(res, path):
     import matplotlib.pyplot as plt
 
     import cloc_jax
-    from cloc_jax._tune_paper import paper_cloc_builder
+    from cloc_jax.paper.tuning import paper_cloc_builder
 
     build = paper_cloc_builder()
     loops = {"pid": {f"{b:g}": cloc_jax.paper_example("pid", b) for b in (50.0, 100.0, 200.0)},

@@ -30,7 +30,7 @@ from ._cglp import cglp, cglp_hosidf
 from ._shaping_filter import shaping_filter
 from ._validate import check_int, check_positive, check_range, require_x64
 
-__all__ = ["N_METRIC_POINTS", "DFMetrics", "cglp_metrics", "df_metrics", "metric_grid", "paper_designs"]
+__all__ = ["N_METRIC_POINTS", "DFMetrics", "cglp_metrics", "df_metrics", "metric_grid"]
 
 N_METRIC_POINTS = 41
 
@@ -207,25 +207,3 @@ def cglp_metrics(omega_l, omega_h, beta, *, zeta, eta, M: int, N: int, gamma=0.0
 def _shaped_cglp_df(omega_l, omega_r, gamma, kappa, omega_f, zeta, eta, w, *, M, N):
     sf = shaping_filter(omega_l, zeta, eta, M, N, omega_r)
     return cglp_hosidf(cglp(omega_r, gamma, omega_f, kappa=kappa, shaping=sf), w, 1)
-
-
-def paper_designs() -> dict:
-    """The paper's two printed ``s^(j beta)`` approximations, with what the paper leaves out.
-
-    ``"s04j"``: Fig. 4a, ``s^(0.4j)`` on [1, 10] rad/s, N = M = 4, zeta = 3.72, eta = 21.37;
-    gamma, omega_r, omega_f and kappa are not printed: we take gamma = 0, omega_r = omega_l
-    and omega_f = 10 omega_h (design step 7) and the default kappa.
-    ``"tamed"``: Section V, ``s^(0.3j)`` on [omega_c/sqrt(10), sqrt(10) omega_c],
-    omega_c = 2 pi 100 rad/s, N = M = 8, zeta = 3.314, eta = 7.714, gamma = 0,
-    omega_r = omega_l, omega_f = 10 omega_h (printed); kappa not printed: default kappa.
-    """
-    from ._cglp import default_kappa
-
-    wc = 2 * np.pi * 100.0
-    k0 = float(default_kappa(0.0))
-    return {
-        "s04j": dict(omega_l=1.0, omega_h=10.0, beta=0.4, M=4, N=4, zeta=3.72, eta=21.37, gamma=0.0,
-                     omega_r=1.0, omega_f=100.0, kappa=k0),
-        "tamed": dict(omega_l=wc / np.sqrt(10), omega_h=wc * np.sqrt(10), beta=0.3, M=8, N=8, zeta=3.314,
-                      eta=7.714, gamma=0.0, omega_r=wc / np.sqrt(10), omega_f=10 * wc * np.sqrt(10), kappa=k0),
-    }

@@ -18,15 +18,17 @@ import cloc_jax as cj
 CORE = {
     "cloc_jax._lti", "cloc_jax._reset_element", "cloc_jax._hosidf", "cloc_jax._steady_state",
     "cloc_jax._shaping_filter", "cloc_jax._complex_order", "cloc_jax._cglp", "cloc_jax._loop",
-    "cloc_jax._closed_loop", "cloc_jax._example", "cloc_jax._margins", "cloc_jax._hbeta",
+    "cloc_jax._closed_loop", "cloc_jax._bandwidth", "cloc_jax._margins", "cloc_jax._hbeta",
     "cloc_jax._interop", "cloc_jax._expm",
     # later issues, docstrings completed (cloc_jax._checkpoint exports nothing through
     # cloc_jax/__init__.py, so it has no public objects to check)
     "cloc_jax._closed_loop_hosidf", "cloc_jax._metrics", "cloc_jax._nonlinearity",
     "cloc_jax._references", "cloc_jax._sharding",
     # the tuners (issue 4), sweeps (issue 3), reproduce (issue 5)
-    "cloc_jax._tune_cglp", "cloc_jax._tune_loop", "cloc_jax._tune_metrics", "cloc_jax._tune_paper",
-    "cloc_jax._sweep", "cloc_jax._reproduce",
+    "cloc_jax._tune_cglp", "cloc_jax._tune_loop", "cloc_jax._tune_metrics", "cloc_jax._tune_session",
+    "cloc_jax._sweep",
+    # the paper's example (cloc_jax.paper): design, tuned result, its tuning, reproduce
+    "cloc_jax.paper.design", "cloc_jax.paper.tuned", "cloc_jax.paper.tuning", "cloc_jax.paper.pipeline",
     # the simulator (docstrings completed in session 2)
     "cloc_jax._simulate",
 }

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 import cloc_jax as cj
-from cloc_jax import _reproduce as R
-from cloc_jax._report import CLAIMS, VARIANT_LABELS, evaluate_claims, render_markdown
+from cloc_jax.paper import pipeline as R
+from cloc_jax.paper.claims import CLAIMS, VARIANT_LABELS, evaluate_claims
+from cloc_jax.paper.report import render_markdown
 
 
 @pytest.fixture(scope="module")
@@ -248,7 +249,7 @@ def test_cli_runs_a_subset_and_reports_failures(tmp_path, monkeypatch, capsys):
 
 
 def test_report_writing_is_atomic_and_json_clean(tmp_path):
-    from cloc_jax._report import to_jsonable, write_json
+    from cloc_jax.paper.report import to_jsonable, write_json
 
     write_json(tmp_path / "r.json", {"a": np.float64(1.5), "b": np.array([1, 2]), "c": float("nan"), "d": (np.bool_(1),)})
     assert json.loads((tmp_path / "r.json").read_text()) == {"a": 1.5, "b": [1, 2], "c": None, "d": [True]}

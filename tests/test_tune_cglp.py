@@ -1,5 +1,6 @@
 """The frequency-domain CgLp tuner (issue 4, part 1)."""
 
+import json
 import math
 
 import jax
@@ -10,7 +11,8 @@ import pytest
 import cloc_jax
 from cloc_jax._tune_cglp import TuneInterrupted, cglp_df, cglp_loss, step6_orders, tune_cglp
 from cloc_jax._tune_engine import minimize
-from cloc_jax._tune_metrics import df_metrics, metric_grid, paper_designs
+from cloc_jax._tune_metrics import df_metrics, metric_grid
+from cloc_jax.paper.design import paper_designs
 
 # a shaped-reset CgLp away from any special value
 P = dict(zeta=2.7, eta=5.1, gamma=0.3, omega_r=2.2, kappa=1.3, omega_f=400.0)
@@ -153,3 +155,166 @@ def test_nan_loss_is_an_error_not_a_result():
     with pytest.raises(FloatingPointError, match="every start"):
         minimize(lambda u: jnp.where(u[0] < -0.1, jnp.nan, u[0]), U0, np.ones(1), steps=200, chunk=50,
                  learning_rate=0.05)
+
+
+# ----------------------------------------------------------------------------- the session (issue 12)
+def test_batched_value_and_grad_gives_the_vmapped_trajectory():
+    c = jnp.array([0.3, -0.7, 1.1])
+    w = jnp.array([1.0, 2.5, 0.4])
+
+    def loss(u):  # one start
+        return jnp.sum(w * (u - c) ** 2) + 0.1 * jnp.sum(u**4) + jnp.sin(u[0] * u[1])
+
+    def batched(U):  # every start at once, batch axis written out (no vmap)
+        return jnp.sum(w[None, :] * (U - c[None, :]) ** 2, axis=1) + 0.1 * jnp.sum(U**4, axis=1) \
+            + jnp.sin(U[:, 0] * U[:, 1])
+
+    def value_and_grad(U):
+        val, pull = jax.vjp(batched, U)
+        return val, pull(jnp.ones_like(val))[0]
+
+    U0 = np.array([[1.0, 1.0, 1.0], [-0.5, 0.2, 2.0], [0.0, -1.0, 0.5]])
+    mask = np.array([1.0, 1.0, 0.0])  # the third entry held
+    kw = dict(steps=37, chunk=10, learning_rate=0.1)
+    ref = minimize(loss, U0, mask, **kw)
+    new = minimize(None, U0, mask, value_and_grad=value_and_grad, **kw)
+    assert ref.step == new.step == 37 and len(new.history) == 37
+    np.testing.assert_allclose(new.history, ref.history, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(new.U, ref.U, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(new.best_U, ref.best_U, rtol=1e-12, atol=1e-14)
+    assert np.all(new.U[:, 2] == U0[:, 2]) and not np.allclose(new.U[:, :2], U0[:, :2])
+    # the history is the loss of the best start at each step: check the last entry independently
+    assert min(ref.history) == pytest.approx(float(np.min(ref.best_loss)), rel=1e-15)
+    with pytest.raises(ValueError, match="value_and_grad must map"):
+        minimize(None, U0, mask, value_and_grad=lambda U: (jnp.sum(U), U), **kw)
+
+
+def test_custom_optimizer_is_applied_exactly():
+    """optax.sgd through tune_cglp against a hand-written gradient descent on the same loss."""
+    import optax
+
+    lr, steps = 0.003, 20  # small enough that the loss falls steadily (no chaotic growth of rounding)
+    r = tune_cglp(1.0, 10.0, 0.4, 4, 4, steps=steps, n_starts=1, chunk=10, optimizer=optax.sgd(lr))
+    assert r.config["optimizer"]["name"] is None and r.config["learning_rate"] is None
+    kw = dict(omega_l=1.0, omega_h=10.0, beta=0.4, M=4, N=4)
+    from cloc_jax._tune_cglp import PARAM_NAMES, _make_problem
+
+    prob = _make_problem(1.0, 10.0, 0.4, 4, 4, None, 0.0, 41, 11, 1e7)
+    u = jnp.asarray(prob.to_u(r.start))
+    mask = jnp.array([1.0 if n in r.free else 0.0 for n in PARAM_NAMES])
+    vg = jax.jit(jax.value_and_grad(lambda v: cglp_loss(v, **kw)))
+    losses = []
+    for _ in range(steps):  # u <- u - lr g on the free entries
+        val, g = vg(u)
+        losses.append(float(val))
+        u = u - lr * g * mask
+    np.testing.assert_allclose(r.history, losses, rtol=1e-12)
+    assert losses[-1] < 0.7 * losses[0]
+    default = tune_cglp(1.0, 10.0, 0.4, 4, 4, steps=steps, n_starts=1, chunk=10)
+    assert default.history[1] != pytest.approx(r.history[1], rel=1e-6)  # not the default Adam
+
+
+def test_custom_optimizer_round_trips_the_checkpoint_and_is_identified(tmp_path):
+    import optax
+
+    opt = optax.chain(optax.clip_by_global_norm(1.0),
+                      optax.sgd(optax.exponential_decay(0.05, 40, 0.5), momentum=0.9))
+    kw = dict(steps=100, n_starts=2, chunk=50, optimizer=opt, optimizer_name="sgd-momentum")
+    full = tune_cglp(1.0, 10.0, 0.4, 4, 4, **kw)
+    ck = tmp_path / "ck.json"
+
+    def stop(step, steps, best):
+        if step >= 50:
+            raise KeyboardInterrupt
+
+    with pytest.raises(cloc_jax.TuneInterrupted) as exc:
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, callback=stop, checkpoint=ck, **kw)
+    assert exc.value.result.steps == 50
+    resumed = tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=ck, **kw)
+    assert resumed.params == full.params and resumed.history == full.history  # bit for bit
+    # a resume with another optimizer is refused, naming the file and the setting
+    other = {**kw, "optimizer_name": "adam"}
+    with pytest.raises(ValueError, match=r"ck\.json was written for a different tuning problem.*optimizer"):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=ck, **other)
+    with pytest.raises(ValueError, match="differing settings: learning_rate.*optimizer"):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=ck, steps=100, n_starts=2, chunk=50)
+    with pytest.raises(ValueError, match="optimizer"):  # same name, another state structure
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=ck, **{**kw, "optimizer": optax.adam(0.01)})
+    with pytest.raises(ValueError, match="optimizer_name is required"):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, checkpoint=ck, **{**kw, "optimizer_name": None})
+
+
+@pytest.mark.parametrize("kw, err, match", [
+    (dict(optimizer="adam"), TypeError, "optimizer must be an optax.GradientTransformation"),
+    (dict(optimizer=(lambda p: p, lambda g, s, p: (g, s))), TypeError, "optimizer must be"),
+    (dict(learning_rate=0.1, optimizer="x"), TypeError, "optimizer must be"),
+    (dict(optimizer_name="mine"), ValueError, "optimizer_name names a custom optimizer"),
+    (dict(learning_rate="fast"), TypeError, "learning_rate must be a real number"),
+    (dict(free="gamma"), TypeError, "free must be a sequence of parameter names"),
+    (dict(gamma="0.3"), TypeError, "gamma must be a real number"),
+    (dict(checkpoint_every=0, checkpoint="x.json"), ValueError, "checkpoint_every must be an integer >= 1"),
+])
+def test_run_settings_are_validated(kw, err, match):
+    with pytest.raises(err, match=match):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, steps=10, **kw)
+
+
+def test_learning_rate_with_custom_optimizer_is_refused():
+    import optax
+
+    with pytest.raises(ValueError, match="learning_rate=0.1 sets the default optimizer"):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, steps=10, learning_rate=0.1, optimizer=optax.adam(0.1))
+
+
+@pytest.fixture(scope="module")
+def checkpoint_100(tmp_path_factory):
+    """A checkpoint of the RUN problem at step 100 (the chunk compiled once for the module)."""
+    ck = tmp_path_factory.mktemp("ck") / "ck.json"
+
+    def stop(step, steps, best):
+        if step >= 100:
+            raise KeyboardInterrupt
+
+    with pytest.raises(cloc_jax.TuneInterrupted):
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, callback=stop, checkpoint=ck, **RUN)
+    return json.loads(ck.read_text())
+
+
+def _hostile(d, path, edit):
+    d = json.loads(json.dumps(d))
+    edit(d)
+    path.write_text(json.dumps(d))
+    return path
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda d: d["state"].update(step=-20000), r"step must lie in \[0, 500\]"),
+    (lambda d: d["state"].update(step=900), r"step must lie in \[0, 500\]"),
+    (lambda d: d["state"].update(step=101), "'history' has 100 entries for 101 steps"),
+    (lambda d: d["state"].update(step=10.5), "'step' must be an integer"),
+    (lambda d: d["state"].update(U=[r[:5] for r in d["state"]["U"]]),
+     r"'U' has shape \(4, 5\), this run needs \(4, 6\)"),
+    (lambda d: d["state"].update(U=d["state"]["U"][:3]), r"'U' has shape \(3, 6\)"),
+    (lambda d: d["state"].update(best_loss=d["state"]["best_loss"][:2]), "'best_loss' has shape"),
+    (lambda d: d["state"].update(alive=[False] * 4), "every start is marked failed"),
+    (lambda d: d["state"].update(alive=["yes"] * 4), "'alive' must be a list of true/false"),
+    (lambda d: d["state"]["U"][0].__setitem__(0, "1.0"), "'U' must hold numbers only"),
+    (lambda d: d["state"]["opt_leaves"][1].update(shape=[4, 5]), r"'opt_leaves'\[1\] must hold 20 values"),
+    (lambda d: d["state"]["opt_leaves"].pop(), "'opt_leaves' has"),
+    (lambda d: d["state"].pop("history"), r"'state' lacks \['history'\]"),
+    (lambda d: d.update(version=99), "checkpoint version 99"),
+    (lambda d: d.pop("state"), "is not a cloc_jax tuner checkpoint"),
+    (lambda d: d["config"].update(seed=7), r"differing settings: seed \(file 7, now 0\)"),
+])
+def test_hostile_checkpoint_contents_are_refused_naming_the_file(checkpoint_100, tmp_path, edit, match):
+    path = _hostile(checkpoint_100, tmp_path / "hostile.json", edit)
+    with pytest.raises(ValueError, match=match) as exc:
+        tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=path, **RUN)
+    assert "hostile.json" in str(exc.value)
+
+
+def test_unchanged_checkpoint_resumes(checkpoint_100, tmp_path):
+    """The control for the hostile cases: the same file, unedited, continues to step 500."""
+    path = _hostile(checkpoint_100, tmp_path / "fine.json", lambda d: None)
+    r = tune_cglp(1.0, 10.0, 0.4, 4, 4, resume=path, **RUN)
+    assert r.steps == 500 and len(r.history) == 500

@@ -119,7 +119,8 @@ def test_phase_margin_target_is_met_measured_independently_and_resume_is_exact(t
 
 
 def test_paper_builder_reproduces_the_printed_cloc():
-    from cloc_jax._tune_paper import paper_cloc_builder, paper_start
+    from cloc_jax.paper.design import paper_start
+    from cloc_jax.paper.tuning import paper_cloc_builder
 
     loops = paper_cloc_builder()({k: jnp.asarray(v) for k, v in paper_start().items()})
     for bw in (50.0, 100.0, 200.0):
@@ -184,7 +185,7 @@ def test_df_tracking_term_matches_linear_closed_loop_and_finite_differences():
 
 
 def test_paper_tuner_bad_input_errors():
-    from cloc_jax._tune_paper import paper_df_objective
+    from cloc_jax.paper.objectives import paper_df_objective
 
     with pytest.raises(ValueError, match="stage must be"):
         cloc_jax.tune_paper_cloc(1, stage="both", measure=False)
@@ -215,3 +216,38 @@ def test_param_bounds_must_be_finite():
     with pytest.raises(ValueError, match="lower bound must be finite"):
         Param(1.0, lower=-np.inf)
     assert isinstance(cloc_jax.LoopTuneInterrupted(None), KeyboardInterrupt)
+
+
+def test_one_interrupt_class_and_a_custom_optimizer_resume_exactly(tmp_path):
+    import optax
+
+    assert cloc_jax.LoopTuneInterrupted is cloc_jax.TuneInterrupted
+    from cloc_jax._tune_loop import DFTrackingTerm
+
+    loop = small_loop(kp=1.0, gamma=0.3)
+    obj = [DFTrackingTerm((0.05,), weight=1.0)]  # cheap to compile (the phase-margin term is 7x slower)
+    params = {"kp": 1.0, "gamma": Param(0.3, -1.0, 1.0)}
+    opt = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(0.05))
+    kw = dict(steps=10, chunk=5, n_starts=2, optimizer=opt, optimizer_name="clip-adam")
+    full = tune_loop(loop, obj, params, **kw)
+    assert full.loss < full.start_loss
+    ck = tmp_path / "ck.json"
+
+    def stop(step, steps, best):
+        if step >= 5:
+            raise KeyboardInterrupt
+
+    try:  # the CgLp tuner's class catches an interrupted tune_loop
+        tune_loop(loop, obj, params, callback=stop, checkpoint=ck, **kw)
+        raise AssertionError("not interrupted")
+    except cloc_jax.TuneInterrupted as exc:
+        assert exc.result.steps == 5 and exc.result.status == "interrupted"
+        assert exc.result.history == full.history[:5]
+    again = tune_loop(loop, obj, params, resume=ck, **kw)
+    assert again.params == full.params and again.history == full.history  # bit for bit
+    with pytest.raises(ValueError, match=r"ck\.json was written for a different tuning problem.*spread"):
+        tune_loop(loop, obj, params, resume=ck, spread=0.2, **kw)
+    with pytest.raises(TypeError, match="optimizer must be an optax.GradientTransformation"):
+        tune_loop(loop, obj, params, steps=2, optimizer=optax.adam)
+    with pytest.raises(ValueError, match="learning_rate=0.1 sets the default optimizer"):
+        tune_loop(loop, obj, params, steps=2, learning_rate=0.1, optimizer=opt)

@@ -11,7 +11,7 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from .._reproduce import STAGES
+    from ..paper.stages import STAGES
 
     parser.add_argument("--out", default="out", metavar="DIR",
                         help="output folder for the figures and report.json / report.md (default: %(default)s)")
@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="coarser grids, shorter simulations and tuning (for tests; numbers are less accurate)")
     parser.add_argument("--pdf", action="store_true", help="also write every figure as PDF")
     parser.add_argument("--stages", metavar="NAMES", default=None,
-                        help="comma-separated subset of stages to run: " + ", ".join(n for n, _ in STAGES))
+                        help="comma-separated subset of stages to run: " + ", ".join(s.name for s in STAGES))
     parser.add_argument("--tuned", metavar="FILE|builtin|cglp", default=None,
                         help="the tuned CLOC: 'builtin' (default) the loop-tuned CLOC shipped with cloc_jax "
                              "(python -m benchmarks.tune_paper_loop); 'cglp' the CgLp tuner's result of this run; or a "
@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .._reproduce import reproduce
+    from ..paper.pipeline import reproduce
 
     stages = None
     if args.stages:

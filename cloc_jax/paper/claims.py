@@ -1,26 +1,20 @@
-"""Writing ``report.json`` and ``report.md`` for ``cloc-jax reproduce``, and the claims table.
+"""The claims of the paper's Sections III-V, checked one by one against the measured numbers.
 
-The claims of the paper's Sections III-V are checked one by one against measured numbers
-(:func:`evaluate_claims`); each claim gets a verdict per controller variant (the printed CLOC
+:func:`evaluate_claims` gives each claim a verdict per controller variant (the printed CLOC
 with the default kappa rule, with kappa = 1, and the tuned CLOC): ``True`` (holds), ``False``
 (does not hold) or ``None`` (not measured). A claim *depends on kappa* when the two printed
-variants disagree.
-
-Files are written atomically (temporary file, then :func:`os.replace`), so a run that is
-killed never leaves a truncated report.
+variants disagree. The element-level statements (Sections III-IV) are measured by the stage
+``section3`` and carry one verdict, ``"all"``.
 """
 
 from __future__ import annotations
 
-import json
-import os
-
 import numpy as np
 
-from ._checkpoint import atomic_write_bytes, to_jsonable
+from .markdown import escape, fmt, get
 
-__all__ = ["to_jsonable", "write_json", "write_text", "evaluate_claims", "findings", "render_markdown",
-           "write_report", "CLAIMS", "VARIANT_LABELS", "SAME_PM_TOL_DEG", "LOW_FREQ_MAX_HZ"]
+__all__ = ["CLAIMS", "VARIANT_LABELS", "SAME_PM_TOL_DEG", "LOW_FREQ_MAX_HZ", "NEAR_FACTOR", "evaluate_claims",
+           "findings", "claims_section", "findings_section"]
 
 #: Controller variants of the CLOC that claims are checked for, in table order.
 VARIANT_LABELS = {
@@ -36,46 +30,16 @@ LOW_FREQ_MAX_HZ = 10.0
 NEAR_FACTOR = 1.5
 
 
-def write_json(path, obj):
-    """Write ``obj`` as indented JSON, atomically."""
-    atomic_write_bytes(path, (json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n").encode())
-
-
-def write_text(path, text: str):
-    """Write ``text`` atomically."""
-    atomic_write_bytes(path, text.encode())
-
-
-# --------------------------------------------------------------------------------------- claims
-def _get(d, *keys, default=None):
-    for k in keys:
-        if not isinstance(d, dict) or k not in d or d[k] is None:
-            return default
-        d = d[k]
-    return d
-
-
-def _fmt(x, nd=1):
-    if x is None:
-        return "n/a"
-    if isinstance(x, bool):
-        return str(x)
-    x = float(x)
-    if x != 0 and (abs(x) < 10 ** (-nd) or abs(x) >= 1e5):
-        return f"{x:.{max(nd, 2)}g}"
-    return f"{x:.{nd}f}"
-
-
 def _verdict(ok, text):
     return {"holds": None if ok is None else bool(ok), "measured": text}
 
 
 def _pm(r, v, bw):
-    return _get(r, "margins", v, str(int(bw)), "pm_deg")
+    return get(r, "margins", v, str(int(bw)), "pm_deg")
 
 
 def _os(r, v, bw):
-    x = _get(r, "step", v, str(int(bw)), "overshoot")
+    x = get(r, "step", v, str(int(bw)), "overshoot")
     return None if x is None else 100.0 * x
 
 
@@ -83,22 +47,22 @@ def _claim_same_pm(r, v):
     a, b = _pm(r, v, 100), _pm(r, "pid", 100)
     if a is None or b is None:
         return _verdict(None, "not measured")
-    return _verdict(abs(a - b) <= SAME_PM_TOL_DEG, f"PM at 100 Hz: CLOC {_fmt(a)} deg vs PID {_fmt(b)} deg")
+    return _verdict(abs(a - b) <= SAME_PM_TOL_DEG, f"PM at 100 Hz: CLOC {fmt(a)} deg vs PID {fmt(b)} deg")
 
 
 def _claim_lower_slope(r, v):
-    a, b = _get(r, "controllers", v, "gain_slope_db_per_dec"), _get(r, "controllers", "pid", "gain_slope_db_per_dec")
+    a, b = get(r, "controllers", v, "gain_slope_db_per_dec"), get(r, "controllers", "pid", "gain_slope_db_per_dec")
     if a is None or b is None:
         return _verdict(None, "not measured")
-    return _verdict(a < b, f"controller gain slope at 100 Hz: CLOC {_fmt(a)} vs PID {_fmt(b)} dB/decade")
+    return _verdict(a < b, f"controller gain slope at 100 Hz: CLOC {fmt(a)} vs PID {fmt(b)} dB/decade")
 
 
 def _claim_gain_low_high(r, v):
-    lo = _get(r, "controllers", v, "gain_vs_pid_db_low")
-    hi = _get(r, "controllers", v, "gain_vs_pid_db_high")
+    lo = get(r, "controllers", v, "gain_vs_pid_db_low")
+    hi = get(r, "controllers", v, "gain_vs_pid_db_high")
     if lo is None or hi is None:
         return _verdict(None, "not measured")
-    return _verdict(lo > 0 and hi < 0, f"|C_CLOC|/|C_PID| at 10 Hz {_fmt(lo)} dB, at 1 kHz {_fmt(hi)} dB")
+    return _verdict(lo > 0 and hi < 0, f"|C_CLOC|/|C_PID| at 10 Hz {fmt(lo)} dB, at 1 kHz {fmt(hi)} dB")
 
 
 def _claim_overshoot_all(r, v):
@@ -108,7 +72,7 @@ def _claim_overshoot_all(r, v):
     if any(x is None for x in a + b):
         return _verdict(None, "not measured")
     ok = all(x < y for x, y in zip(a, b))
-    txt = ", ".join(f"{bw} Hz: {_fmt(x)} % vs {_fmt(y)} %" for bw, x, y in zip(bws, a, b))
+    txt = ", ".join(f"{bw} Hz: {fmt(x)} % vs {fmt(y)} %" for bw, x, y in zip(bws, a, b))
     return _verdict(ok, "overshoot CLOC vs PID " + txt)
 
 
@@ -118,9 +82,9 @@ def _claim_pid_pm_falls(r, v):
     if a is None or b is None:
         return _verdict(None, "not measured")
     ok = b < a and (oa is None or ob is None or ob > oa)
-    txt = f"PID PM {_fmt(a)} -> {_fmt(b)} deg"
+    txt = f"PID PM {fmt(a)} -> {fmt(b)} deg"
     if oa is not None and ob is not None:
-        txt += f", overshoot {_fmt(oa)} -> {_fmt(ob)} %"
+        txt += f", overshoot {fmt(oa)} -> {fmt(ob)} %"
     return _verdict(ok, txt + " (100 -> 200 Hz)")
 
 
@@ -130,9 +94,9 @@ def _claim_cloc_pm_rises(r, v):
     if a is None or b is None:
         return _verdict(None, "not measured")
     ok = b > a and (oa is None or ob is None or ob < oa)
-    txt = f"CLOC PM {_fmt(a)} -> {_fmt(b)} deg"
+    txt = f"CLOC PM {fmt(a)} -> {fmt(b)} deg"
     if oa is not None and ob is not None:
-        txt += f", overshoot {_fmt(oa)} -> {_fmt(ob)} %"
+        txt += f", overshoot {fmt(oa)} -> {fmt(ob)} %"
     return _verdict(ok, txt + " (100 -> 200 Hz)")
 
 
@@ -146,9 +110,9 @@ def _claim_both_lose_50(r, v):
         ok = ok and all(o50 > o100 for _, _, o50, o100 in vals.values())
     parts = []
     for c, (p50, p100, o50, o100) in vals.items():
-        s = f"{'PID' if c == 'pid' else 'CLOC'} PM {_fmt(p100)} -> {_fmt(p50)} deg"
+        s = f"{'PID' if c == 'pid' else 'CLOC'} PM {fmt(p100)} -> {fmt(p50)} deg"
         if have_os:
-            s += f", overshoot {_fmt(o100)} -> {_fmt(o50)} %"
+            s += f", overshoot {fmt(o100)} -> {fmt(o50)} %"
         parts.append(s)
     return _verdict(ok, "; ".join(parts) + " (100 -> 50 Hz)")
 
@@ -158,7 +122,7 @@ def _claim_lower_os_lower_pm_50(r, v):
     if None in (pa, pb, oa, ob):
         return _verdict(None, "not measured")
     return _verdict(oa < ob and pa < pb,
-                    f"50 Hz: CLOC PM {_fmt(pa)} deg, overshoot {_fmt(oa)} %; PID PM {_fmt(pb)} deg, overshoot {_fmt(ob)} %")
+                    f"50 Hz: CLOC PM {fmt(pa)} deg, overshoot {fmt(oa)} %; PID PM {fmt(pb)} deg, overshoot {fmt(ob)} %")
 
 
 def _claim_lower_os_same_pm(r, v):
@@ -175,36 +139,36 @@ def _claim_lower_os_same_pm(r, v):
         return _verdict(None, "not measured")
     bw, pa, pb, oa, ob = best
     if oa is None or ob is None:
-        return _verdict(None, f"closest PMs at {bw} Hz ({_fmt(pa)} vs {_fmt(pb)} deg); overshoot not measured")
+        return _verdict(None, f"closest PMs at {bw} Hz ({fmt(pa)} vs {fmt(pb)} deg); overshoot not measured")
     same = abs(pa - pb) <= SAME_PM_TOL_DEG
-    txt = (f"closest PMs at {bw} Hz: CLOC {_fmt(pa)} vs PID {_fmt(pb)} deg; overshoot {_fmt(oa)} % vs {_fmt(ob)} %"
+    txt = (f"closest PMs at {bw} Hz: CLOC {fmt(pa)} vs PID {fmt(pb)} deg; overshoot {fmt(oa)} % vs {fmt(ob)} %"
            + ("" if same else f" (no bandwidth has PMs within {SAME_PM_TOL_DEG:g} deg)"))
     return _verdict(same and oa < ob, txt)
 
 
 def _claim_low_freq_error(r, v):
-    a = _get(r, "sensitivity", v, "low_freq_ratio_mean")
-    b = _get(r, "sensitivity", "pid", "low_freq_ratio_mean")
-    sa, sb = _get(r, "sin", v, "e_rms"), _get(r, "sin", "pid", "e_rms")
+    a = get(r, "sensitivity", v, "low_freq_ratio_mean")
+    b = get(r, "sensitivity", "pid", "low_freq_ratio_mean")
+    sa, sb = get(r, "sin", v, "e_rms"), get(r, "sin", "pid", "e_rms")
     if a is None or b is None:
         return _verdict(None, "not measured")
     ok = a < b and (sa is None or sb is None or sa < sb)
-    txt = f"mean ||e||/||r|| for f <= {LOW_FREQ_MAX_HZ:g} Hz: CLOC {_fmt(a, 3)} vs PID {_fmt(b, 3)}"
+    txt = f"mean ||e||/||r|| for f <= {LOW_FREQ_MAX_HZ:g} Hz: CLOC {fmt(a, 3)} vs PID {fmt(b, 3)}"
     if sa is not None and sb is not None:
-        txt += f"; r = sin(2 pi t): e_rms CLOC {_fmt(sa, 3)} vs PID {_fmt(sb, 3)}"
+        txt += f"; r = sin(2 pi t): e_rms CLOC {fmt(sa, 3)} vs PID {fmt(sb, 3)}"
     return _verdict(ok, txt)
 
 
 def _claim_lower_peak(r, v):
-    a, b = _get(r, "sensitivity", v, "peak"), _get(r, "sensitivity", "pid", "peak")
-    fa, fb = _get(r, "sensitivity", v, "peak_hz"), _get(r, "sensitivity", "pid", "peak_hz")
+    a, b = get(r, "sensitivity", v, "peak"), get(r, "sensitivity", "pid", "peak")
+    fa, fb = get(r, "sensitivity", v, "peak_hz"), get(r, "sensitivity", "pid", "peak_hz")
     if a is None or b is None:
         return _verdict(None, "not measured")
-    return _verdict(a < b, f"peak ||e||/||r||: CLOC {_fmt(a, 2)} at {_fmt(fa, 0)} Hz vs PID {_fmt(b, 2)} at {_fmt(fb, 0)} Hz")
+    return _verdict(a < b, f"peak ||e||/||r||: CLOC {fmt(a, 2)} at {fmt(fa, 0)} Hz vs PID {fmt(b, 2)} at {fmt(fb, 0)} Hz")
 
 
 def _claim_psi_12hz(r, v):
-    o = _get(r, "openloop", v)
+    o = get(r, "openloop", v)
     if o is None:
         return _verdict(None, "not measured")
     zc = o.get("psi_zero_crossings_hz") or []
@@ -212,40 +176,40 @@ def _claim_psi_12hz(r, v):
     psi12 = o.get("psi_at_12hz_deg")
     near = [f for f in zc if 12 / NEAR_FACTOR <= f <= 12 * NEAR_FACTOR]
     near_notch = [f for f in notch if 12 / NEAR_FACTOR <= f <= 12 * NEAR_FACTOR]
-    txt = (f"psi(12 Hz) = {_fmt(psi12)} deg; psi = 0 (mod 180 deg) at "
-           f"{', '.join(_fmt(f, 0) + ' Hz' for f in o.get('psi_mod180_crossings_hz') or []) or 'no frequency'}"
-           f"; psi = 0 at {', '.join(_fmt(f, 1) + ' Hz' for f in zc) or 'no frequency'}"
-           f"; notches of |L_3| at {', '.join(_fmt(f, 0) + ' Hz' for f in notch) or 'no frequency'}")
+    txt = (f"psi(12 Hz) = {fmt(psi12)} deg; psi = 0 (mod 180 deg) at "
+           f"{', '.join(fmt(f, 0) + ' Hz' for f in o.get('psi_mod180_crossings_hz') or []) or 'no frequency'}"
+           f"; psi = 0 at {', '.join(fmt(f, 1) + ' Hz' for f in zc) or 'no frequency'}"
+           f"; notches of |L_3| at {', '.join(fmt(f, 0) + ' Hz' for f in notch) or 'no frequency'}")
     return _verdict(bool(near) and bool(near_notch), txt)
 
 
 def _claim_notch_where_psi0(r, v):
-    o = _get(r, "openloop", v)
+    o = get(r, "openloop", v)
     if o is None:
         return _verdict(None, "not measured")
     notch = o.get("harmonic_notches_hz") or []
     cross = o.get("psi_mod180_crossings_hz") or []
     if not cross:
         return _verdict(None, "psi does not reach 0 (mod 180 deg) between 1 Hz and 100 kHz: nothing to check"
-                        + (f" (shallow minima of |L_3|/|L_1| at {', '.join(_fmt(f, 0) for f in notch)} Hz)" if notch else ""))
+                        + (f" (shallow minima of |L_3|/|L_1| at {', '.join(fmt(f, 0) for f in notch)} Hz)" if notch else ""))
     if not notch:
-        return _verdict(False, f"psi = 0 (mod 180 deg) at {', '.join(_fmt(c, 0) for c in cross)} Hz but no notch")
+        return _verdict(False, f"psi = 0 (mod 180 deg) at {', '.join(fmt(c, 0) for c in cross)} Hz but no notch")
     err = max(min(abs(np.log10(c / f)) for f in notch) for c in cross)
-    return _verdict(err < 0.02, f"notches {', '.join(_fmt(f, 0) for f in notch)} Hz; psi = 0 mod 180 deg at "
-                    f"{', '.join(_fmt(c, 0) for c in cross)} Hz (largest distance {_fmt(err, 3)} decade)")
+    return _verdict(err < 0.02, f"notches {', '.join(fmt(f, 0) for f in notch)} Hz; psi = 0 mod 180 deg at "
+                    f"{', '.join(fmt(c, 0) for c in cross)} Hz (largest distance {fmt(err, 3)} decade)")
 
 
 def _claim_phase_slope(r, v):
-    o = _get(r, "openloop", v)
+    o = get(r, "openloop", v)
     if o is None or o.get("cglp_phase_slope_deg_per_dec") is None:
         return _verdict(None, "not measured")
     s, t = o["cglp_phase_slope_deg_per_dec"], o["target_phase_slope_deg_per_dec"]
-    return _verdict(s > 0, f"CgLp DF phase slope on [omega_l, omega_h]: {_fmt(s)} deg/decade "
-                    f"(target beta ln10 = {_fmt(t)} deg/decade, ratio {_fmt(s / t, 2)})")
+    return _verdict(s > 0, f"CgLp DF phase slope on [omega_l, omega_h]: {fmt(s)} deg/decade "
+                    f"(target beta ln10 = {fmt(t)} deg/decade, ratio {fmt(s / t, 2)})")
 
 
 def _claim_hbeta(r, v):
-    hs = {bw: _get(r, "hbeta", v, bw) for bw in ("50", "100", "200")}
+    hs = {bw: get(r, "hbeta", v, bw) for bw in ("50", "100", "200")}
     if any(h is None for h in hs.values()):
         return _verdict(None, "not measured")
     bls = {bw: bool(h["bls_stable"]) for bw, h in hs.items()}
@@ -261,11 +225,11 @@ def _claim_pm_rule(r, v):
     vals = [_pm(r, v, bw) for bw in (50, 100, 200)]
     if None in vals:
         return _verdict(None, "not measured")
-    return _verdict(min(vals) > 0, "PM at 50/100/200 Hz: " + "/".join(_fmt(x) for x in vals) + " deg")
+    return _verdict(min(vals) > 0, "PM at 50/100/200 Hz: " + "/".join(fmt(x) for x in vals) + " deg")
 
 
 def _global(r, key):
-    return _get(r, "section3", key)
+    return get(r, "section3", key)
 
 
 # (id, section, claim as printed, evaluator(report, variant) or None, global key for Section III/IV checks)
@@ -334,8 +298,8 @@ def evaluate_claims(report: dict) -> list:
             for v in VARIANT_LABELS:
                 if v in (report.get("variants") or {}):
                     row["results"][v] = fn(report, v)
-            a = _get(row, "results", "cloc", "holds")
-            b = _get(row, "results", "cloc_k1", "holds")
+            a = get(row, "results", "cloc", "holds")
+            b = get(row, "results", "cloc_k1", "holds")
             row["depends_on_kappa"] = a is not None and b is not None and a != b
         rows.append(row)
     return rows
@@ -360,7 +324,6 @@ def findings(report: dict) -> list:
     return out
 
 
-# ------------------------------------------------------------------------------------ markdown
 def _cell(res):
     if res is None:
         return "-"
@@ -369,113 +332,10 @@ def _cell(res):
     return f"{word}: {res.get('measured', '')}" if res.get("measured") else word
 
 
-def _md_escape(s):
-    return str(s).replace("|", "\\|")
-
-
-def _label(variants, v) -> str:
-    """A variant's label for a Markdown table (its name where it has none)."""
-    return _md_escape(_get(variants, v, "label") or v)
-
-
-def render_markdown(report: dict) -> str:
-    """``report.md``: summary tables and the claims table."""
+def claims_section(report: dict) -> list:
+    """The claims table of ``report.md`` (lines; none before the claims are evaluated)."""
     L = []
-    L.append("# Reproduction of the Complex-Order Reset Control example (paper Section V)\n")
-    meta = report.get("meta", {})
-    L.append(f"Generated by `{meta.get('command', 'cloc-jax reproduce')}` with cloc_jax {meta.get('version', '?')}"
-             f" ({'quick' if meta.get('quick') else 'full'} settings) in {_fmt(meta.get('wall_s'), 0)} s.\n")
-    L.append("The paper does not print kappa (the lead's corner shift). Two choices are reported: the default rule "
-             "`cloc_jax.default_kappa(0) = 1.62` (unit high-frequency DF gain of the CgLp) and kappa = 1. "
-             "The \"tuned\" CLOC comes from the cloc_jax tuner"
-             + (f": {report['tuned']['source']}" if isinstance(report.get("tuned"), dict)
-                and report["tuned"].get("source") else "") + ".\n")
-    stages = report.get("stages", {})
-    bad = {k: s for k, s in stages.items() if s.get("status") != "ok"}
-    if bad:
-        L.append("**Stages that did not finish:** " + "; ".join(f"{k}: {s.get('status')} ({_md_escape(s.get('error', ''))})"
-                                                              for k, s in bad.items()) + "\n")
     variants = report.get("variants", {})
-    # margins
-    m = report.get("margins")
-    if m:
-        L.append("## Phase margins (describing function) and crossovers\n")
-        L.append("| controller | " + " | ".join(f"{bw} Hz: PM [deg] / crossover [Hz]" for bw in (50, 100, 200)) + " |")
-        L.append("|---|" + "---|" * 3)
-        for v, by in m.items():
-            cells = [f"{_fmt(_get(by, str(bw), 'pm_deg'))} / {_fmt(_get(by, str(bw), 'crossover_hz'))}" for bw in (50, 100, 200)]
-            L.append(f"| {_label(variants, v)} | " + " | ".join(cells) + " |")
-        L.append("")
-    st = report.get("step")
-    if st:
-        L.append("## Step responses (hard-reset simulation)\n")
-        L.append("| controller | " + " | ".join(f"{bw} Hz: overshoot [%] / settling [ms] / resets" for bw in (50, 100, 200)) + " |")
-        L.append("|---|" + "---|" * 3)
-        for v, by in st.items():
-            if not isinstance(by, dict) or "100" not in by:
-                continue
-            cells = []
-            for bw in (50, 100, 200):
-                d = by.get(str(bw), {})
-                ts = d.get("settling_time")
-                cells.append(f"{_fmt(None if d.get('overshoot') is None else 100 * d['overshoot'])} / "
-                             f"{_fmt(None if ts is None else 1e3 * ts, 2)} / {d.get('n_resets', 'n/a')}")
-            L.append(f"| {_label(variants, v)} | " + " | ".join(cells) + " |")
-        L.append("")
-    se = report.get("sensitivity")
-    if se:
-        L.append("## Sensitivity from simulated sine tracking, ||e||_2/||r||_2\n")
-        L.append(f"| controller | peak (simulated) | at [Hz] | peak (DF prediction) | mean for f <= {LOW_FREQ_MAX_HZ:g} Hz | "
-                 "largest |sim - DF| / sim | largest |sim - harmonic| / sim |")
-        L.append("|---|---|---|---|---|---|---|")
-        for v, d in se.items():
-            if not isinstance(d, dict) or "peak" not in d:
-                continue
-            L.append(f"| {_label(variants, v)} | {_fmt(d.get('peak'), 3)} | {_fmt(d.get('peak_hz'), 0)} | "
-                     f"{_fmt(d.get('df_peak'), 3)} | {_fmt(d.get('low_freq_ratio_mean'), 4)} | "
-                     f"{_fmt(d.get('df_max_rel_error'), 3)} | {_fmt(d.get('harmonic_max_rel_error'), 3)} |")
-        L.append("")
-    si = report.get("sin")
-    if si:
-        L.append("## Tracking of r(t) = sin(2 pi t) (last period)\n")
-        L.append("| controller | e_rms | max abs e | resets per period |")
-        L.append("|---|---|---|---|")
-        for v, d in si.items():
-            if isinstance(d, dict) and "e_rms" in d:
-                L.append(f"| {_label(variants, v)} | {_fmt(d.get('e_rms'), 3)} | {_fmt(d.get('e_max'), 3)} | "
-                         f"{_fmt(d.get('resets_per_period'), 1)} |")
-        L.append("")
-    hb = report.get("hbeta")
-    if hb:
-        L.append("## H_beta stability test\n")
-        L.append("| controller | bandwidth [Hz] | BLS stable | H_beta | reason |")
-        L.append("|---|---|---|---|---|")
-        for v, by in hb.items():
-            if not isinstance(by, dict):
-                continue
-            for bw, d in by.items():
-                if isinstance(d, dict) and "passed" in d:
-                    L.append(f"| {_label(variants, v)} | {bw} | {d['bls_stable']} | "
-                             f"{'passes' if d['passed'] else 'fails'} | {_md_escape(d['reason'])} |")
-        L.append("")
-    tu = report.get("tuned")
-    if tu and tu.get("params"):
-        L.append("## Tuned CLOC\n")
-        L.append("| parameter | printed | tuned |")
-        L.append("|---|---|---|")
-        for k, val in tu["params"].items():
-            L.append(f"| {k} | {_fmt(_get(tu, 'printed', k), 4)} | {_fmt(val, 4)} |")
-        L.append("")
-        cg = tu.get("cglp_tuner")
-        if isinstance(cg, dict) and cg.get("metrics"):
-            L.append("The CgLp tuner on the example's own target, s^(0.3j) on [omega_l, omega_h] "
-                     f"(`{_md_escape(cg.get('source', ''))}`), describing-function metrics on 41 log-spaced points:\n")
-            L.append("| CgLp | slope ratio | phase residual [deg] | gain spread [dB] |")
-            L.append("|---|---|---|---|")
-            for lab, m in (("printed zeta, eta (start)", cg.get("start_metrics") or {}), ("tuned", cg["metrics"])):
-                L.append(f"| {lab} | {_fmt(m.get('slope_ratio'), 3)} | {_fmt(m.get('phase_residual_deg'), 2)} | "
-                         f"{_fmt(m.get('gain_spread_db'), 2)} |")
-            L.append("")
     claims = report.get("claims")
     if claims:
         L.append("## Claims of the paper (Sections III-V) against the measurements\n")
@@ -489,41 +349,35 @@ def render_markdown(report: dict) -> str:
             L.append("| # | section | claim | verdict | depends on kappa |")
             L.append("|---|---|---|---|---|")
             for i, c in enumerate(elem, 1):
-                L.append(f"| {i} | {_md_escape(c['section'])} | {_md_escape(c['claim'])} | "
-                         f"{_md_escape(_cell(c['results']['all']))} | {'yes' if c.get('depends_on_kappa') else 'no'} |")
+                L.append(f"| {i} | {escape(c['section'])} | {escape(c['claim'])} | "
+                         f"{escape(_cell(c['results']['all']))} | {'yes' if c.get('depends_on_kappa') else 'no'} |")
             L.append("")
         if loop:
             cols = [v for v in VARIANT_LABELS if v in variants]
             L.append("### The example (Section V), per CLOC variant\n")
-            L.append("| # | section | claim | " + " | ".join(_md_escape(VARIANT_LABELS[v]) for v in cols)
+            L.append("| # | section | claim | " + " | ".join(escape(VARIANT_LABELS[v]) for v in cols)
                      + " | depends on kappa |")
             L.append("|---|---|---|" + "---|" * len(cols) + "---|")
             for i, c in enumerate(loop, len(elem) + 1):
                 cells = [_cell(c["results"].get(v)) for v in cols]
-                L.append(f"| {i} | {_md_escape(c['section'])} | {_md_escape(c['claim'])} | "
-                         + " | ".join(_md_escape(x) for x in cells) + f" | {'yes' if c.get('depends_on_kappa') else 'no'} |")
+                L.append(f"| {i} | {escape(c['section'])} | {escape(c['claim'])} | "
+                         + " | ".join(escape(x) for x in cells) + f" | {'yes' if c.get('depends_on_kappa') else 'no'} |")
             L.append("")
         notes = [c for c in claims if c.get("note")]
         for c in notes:
             L.append(f"- **{c['id']}**: {c['note']}")
         if notes:
             L.append("")
-    findings = report.get("findings")
-    if findings:
+    return L
+
+
+def findings_section(report: dict) -> list:
+    """The findings of ``report.md`` as a bulleted list (lines; none when there are none)."""
+    L = []
+    found = report.get("findings")
+    if found:
         L.append("## Where the printed example does not support the paper\n")
-        for f in findings:
+        for f in found:
             L.append(f"- {f}")
         L.append("")
-    figs = report.get("figures", {})
-    if figs:
-        L.append("## Figures\n")
-        for name, info in figs.items():
-            L.append(f"- `{info['png']}`: {info.get('caption', name)}")
-        L.append("")
-    return "\n".join(L) + "\n"
-
-
-def write_report(report: dict, out_dir) -> None:
-    """Write ``out_dir/report.json`` and ``out_dir/report.md`` (atomically)."""
-    write_json(os.path.join(out_dir, "report.json"), report)
-    write_text(os.path.join(out_dir, "report.md"), render_markdown(to_jsonable(report)))
+    return L

@@ -9,26 +9,22 @@ is changed by kp alone: for every parameter value kp is set by :func:`cloc_jax.s
 (``|L_1(j 2 pi bw)| = 1``), so the three loops always cross over at exactly 50, 100 and 200 Hz
 and kp is not a free parameter here (tuning it would move the bandwidths).
 
-Two objectives (``tune_paper_cloc(stage=...)``):
+Two stages (``tune_paper_cloc(stage=...)``), their objectives in :mod:`cloc_jax.paper.objectives`:
 
-- ``"df"`` (default, :func:`paper_df_objective`): describing-function terms only, no
-  simulation: the DF sensitivity ``|1/(1 + L_1)|`` at bw/20 of each loop against the printed
-  CLOC's (soft maximum of the log ratios), the DF phase margin at 100 Hz above the PID's + 0.8
-  deg, floors on the margins at 50 and 200 Hz (the DF has no step response; the overshoot is held
-  down through the margins). Free: gamma, kappa and the linear corners omega_d, omega_t,
+- ``"df"`` (default, :func:`~cloc_jax.paper.objectives.paper_df_objective`): describing-function
+  terms only, no simulation. Free: gamma, kappa and the linear corners omega_d, omega_t,
   omega_i, each within a factor e^1.2 of the printed value (the shaping filter is held: the DF
   stops predicting the simulated loop when it moves, measured below).
-- ``"simulated"`` (:func:`paper_objective`): ``tracking``, ``ln(||e||_2/||r||_2)`` of each
-  loop at 1/20 of its bandwidth, simulated with the hard-reset simulator (gradients through
-  it); ``step``, mean overshoot over the three loops; ``phase_margin``, ``relu(target -
-  PM_100)^2`` (deg^2); ``phase_slope``, the CgLp's ``s^(0.3j)`` loss on [omega_l, omega_h].
-  Minutes of compilation and seconds per step on a 2-core CPU: a refinement, not the default.
+- ``"simulated"`` (:func:`~cloc_jax.paper.objectives.paper_objective`): tracking and step
+  overshoot simulated with the hard-reset simulator, gradients through it. Minutes of
+  compilation and seconds per step on a 2-core CPU: a refinement, not the default.
 
 The before/after numbers of :func:`measure_paper_loops` are computed apart from the loss,
 with the hard-reset simulator (``cloc_jax.simulate``, ``method="interp"`` by default), the
 library's step metrics, ``cloc_jax.sensitivity_sweep`` (settle time from the loop's slowest
 pole) and the grid + Newton :func:`cloc_jax.phase_margin`.
 """
+
 
 from __future__ import annotations
 
@@ -38,176 +34,32 @@ import warnings
 from collections.abc import Callable, Mapping
 
 import jax.numpy as jnp
-import numpy as np
 
-from ._cglp import cglp, default_kappa
-from ._example import PAPER, mass_plant, paper_example, set_bandwidth
-from ._loop import make_loop
-from ._lti import first_order, pi_block
-from ._margins import phase_margin
-from ._shaping_filter import shaping_filter
-from ._tune_loop import (
-    DFTrackingTerm,
-    LoopObjective,
-    Param,
-    PhaseMarginTerm,
-    PhaseSlopeTerm,
-    StepTerm,
-    TrackingTerm,
-    tune_loop,
-)
-from ._validate import check_int, check_positive, check_range
+from .._bandwidth import set_bandwidth
+from .._margins import phase_margin
+from .._tune_loop import Param, tune_loop
+from .._validate import check_int, check_positive, check_range
+from .design import BANDWIDTHS_HZ, PAPER, paper_cloc, paper_example, paper_start
+from .objectives import df_sensitivity, paper_df_objective, paper_objective
 
-__all__ = [
-    "DEFAULT_FREE_DF",
-    "DEFAULT_FREE_LOOP",
-    "DEFAULT_WEIGHTS",
-    "DF_WEIGHTS",
-    "measure_paper_loops",
-    "paper_cloc_builder",
-    "paper_df_objective",
-    "paper_objective",
-    "paper_start",
-    "tune_paper_cloc",
-]
+__all__ = ["DEFAULT_FREE_DF", "DEFAULT_FREE_LOOP", "measure_paper_loops", "paper_cloc_builder", "tune_paper_cloc"]
 
-BANDWIDTHS_HZ = (50.0, 100.0, 200.0)
-DEFAULT_WEIGHTS = {"tracking": 10.0, "step": 2.0, "phase_margin": 0.1, "phase_slope": 0.01}
 DEFAULT_FREE_LOOP = ("zeta", "eta", "gamma", "omega_r", "kappa", "omega_l", "omega_f")
-DF_WEIGHTS = {"tracking_df": 10.0, "phase_margin": 1.0, "phase_margin_floor": 1.0, "phase_slope": 0.0}
-DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 DEFAULT_FREE_DF = ("gamma", "kappa", "omega_d", "omega_t", "omega_i")
-_WC = 2 * np.pi * PAPER["crossover_hz"]
-
-
-def _band():
-    p = PAPER["cloc"]
-    return p["l"] * _WC, p["h"] * _WC
 
 
 def paper_cloc_builder(bandwidths_hz=BANDWIDTHS_HZ, M: int = PAPER["M"], N: int = PAPER["N"]) -> Callable:
-    """``p -> {"50": Loop, "100": Loop, "200": Loop}``: the Section V CLOC with the CgLp
-    parameters ``p`` (``zeta, eta, gamma, omega_r, kappa, omega_f, omega_l``; rad/s) and,
-    optionally, the linear parts' corners ``omega_d, omega_t`` (tamed differentiator) and
-    ``omega_i`` (integrator), kp set for each bandwidth by :func:`cloc_jax.set_bandwidth`.
+    """``p -> {"50": Loop, "100": Loop, "200": Loop}``: :func:`cloc_jax.paper_cloc` with the
+    parameters ``p`` (any of ``zeta, eta, gamma, omega_r, kappa, omega_f, omega_l, omega_d,
+    omega_t, omega_i``; rad/s), kp set for each bandwidth by :func:`cloc_jax.set_bandwidth`.
     Pure jnp in ``p``."""
-    p0 = PAPER["cloc"]
     bws = tuple(float(b) for b in bandwidths_hz)
 
     def build(p):
-        wl = p.get("omega_l", _band()[0])
-        sf = shaping_filter(wl, p["zeta"], p["eta"], M, N, p["omega_r"])
-        c = cglp(p["omega_r"], p["gamma"], p["omega_f"], kappa=p["kappa"], shaping=sf)
-        pre = first_order(p.get("omega_d", p0["d"] * _WC), p.get("omega_t", p0["t"] * _WC))  # tamed differentiator
-        post = pi_block(p.get("omega_i", p0["i"] * _WC))  # 1 + omega_i/s
-        loop = make_loop(mass_plant(), pre=pre, cglp=c, post=post)
+        loop = paper_cloc(None, M=M, N=N, **p)  # built once, kp scaled per bandwidth
         return {f"{b:g}": set_bandwidth(loop, b) for b in bws}
 
     return build
-
-
-def paper_start(kappa=None) -> dict:
-    """The printed CLOC's parameters (rad/s): CgLp (``kappa`` default :func:`cloc_jax.default_kappa`),
-    tamed differentiator ``omega_d = omega_c/1.5``, ``omega_t = 1.5 omega_c``, integrator
-    ``omega_i = omega_c/10``."""
-    wl, wh = _band()
-    p = PAPER["cloc"]
-    return dict(zeta=PAPER["zeta"], eta=PAPER["eta"], gamma=PAPER["gamma"], omega_r=wl,
-                kappa=float(default_kappa(PAPER["gamma"])) if kappa is None else float(kappa), omega_f=10 * wh,
-                omega_l=wl, omega_d=p["d"] * _WC, omega_t=p["t"] * _WC, omega_i=p["i"] * _WC)
-
-
-def paper_objective(*, track_fraction=0.05, reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
-                    bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
-                    temperature=0.02, method="interp") -> LoopObjective:
-    """The demonstration's objective (module docstring).
-
-    Tracking: ``r = sin(2 pi f t)`` at ``f = track_fraction * bw`` for each bandwidth ``bw``
-    (2.5, 5 and 10 Hz by default), ``track_periods`` periods in ``n_steps`` steps, so
-    ``dt = 1/(40 bw)`` by default (the reset signal's crossings must be resolved, one per
-    step, for the reset instants -- and their gradients -- to be right); with ``reference``
-    (``{"50": ratio, ...}``, the printed CLOC's) the values are ``ln(ratio/reference)`` combined
-    by a soft maximum (``temperature``), so the loop that improves least leads.
-    Steps: ``step_ms_at_100hz * 100/bw`` ms in ``n_steps`` steps. All runs have ``n_steps``
-    steps and share one compiled simulator. ``pm_target_deg`` default: the PID's DF phase
-    margin at 100 Hz (computed) plus ``pm_margin_deg``.
-    """
-    unknown = set(weights or {}) - set(DEFAULT_WEIGHTS)
-    if unknown:
-        raise ValueError(f"weights: unknown term(s) {sorted(unknown)}; allowed {sorted(DEFAULT_WEIGHTS)}")
-    w = dict(DEFAULT_WEIGHTS, **(weights or {}))
-    if pm_target_deg is None:
-        pm_target_deg = phase_margin(paper_example("pid", 100.0)).pm_deg + pm_margin_deg
-    wl, wh = _band()
-    keys = [f"{b:g}" for b in bandwidths_hz]
-    if n_steps % track_periods:
-        raise ValueError(f"n_steps={n_steps} must be a multiple of track_periods={track_periods}")
-    t_end = {k: step_ms_at_100hz * 1e-3 * 100.0 / float(b) for k, b in zip(keys, bandwidths_hz)}
-    freqs = {k: (track_fraction * float(b),) for k, b in zip(keys, bandwidths_hz)}
-    terms = [
-        TrackingTerm(freqs, loops=tuple(keys), weight=w["tracking"], steps_per_period=n_steps // track_periods,
-                     n_periods=track_periods, method=method, reference=reference,
-                     combine="mean" if reference is None else "softmax", temperature=temperature),
-        StepTerm(t_end, weight=w["step"], n_steps=n_steps, method=method),
-        PhaseMarginTerm(float(pm_target_deg), "100", 2 * np.pi * 100.0, weight=w["phase_margin"]),
-    ]
-    if w["phase_slope"] > 0:
-        terms.append(PhaseSlopeTerm(wl, wh, PAPER["beta"], PAPER["M"], PAPER["N"], weight=w["phase_slope"]))
-    return LoopObjective(tuple(terms))
-
-
-def paper_df_objective(*, reference, track_fractions=(0.05,), pm_target_deg=None, pm_margin_deg=0.8,
-                       pm_floors_deg=None, weights=None, bandwidths_hz=BANDWIDTHS_HZ,
-                       temperature=0.02) -> LoopObjective:
-    """The describing-function objective of the demonstration's default stage (no simulation).
-
-    ``tracking_df``: soft maximum (``temperature``) over the three loops and the frequencies
-    ``track_fractions * bw`` of ``ln(|S_1| / reference)``, ``S_1 = 1/(1 + L_1)``, the DF estimate
-    of ``||e||_2/||r||_2`` (:class:`cloc_jax._tune_loop.DFTrackingTerm`), against the printed
-    CLOC's values ``reference`` (``{"50": (s_a, s_b), ...}``), so every loop has to improve;
-    ``phase_margin``: ``relu(target - PM_100)^2`` with target the PID's DF phase margin at 100 Hz
-    plus ``pm_margin_deg``; ``phase_margin_<bw>``: ``relu(floor - PM_bw)^2`` for the floors
-    ``pm_floors_deg`` (default :data:`DF_PM_FLOORS_DEG`: 8 deg at 50 Hz, where the printed CLOC
-    has 3 deg and 87 % overshoot, and the printed CLOC's 38.5 deg at 200 Hz), weight
-    ``weights["phase_margin_floor"]`` each: the DF has no step response, so the overshoot is held
-    down through the margins; ``phase_slope``: the CgLp's ``s^(0.3j)`` loss (weight 0 by default:
-    the CgLp's shaping, zeta, eta, omega_r, omega_l, is held in the default stage).
-    """
-    w = dict(DF_WEIGHTS, **(weights or {}))
-    unknown = set(w) - set(DF_WEIGHTS)
-    if unknown:
-        raise ValueError(f"weights: unknown term(s) {sorted(unknown)}; allowed {sorted(DF_WEIGHTS)}")
-    if pm_target_deg is None:
-        pm_target_deg = phase_margin(paper_example("pid", 100.0)).pm_deg + pm_margin_deg
-    keys = [f"{b:g}" for b in bandwidths_hz]
-    freqs = {k: tuple(float(fr) * float(b) for fr in track_fractions) for k, b in zip(keys, bandwidths_hz)}
-    terms = [
-        DFTrackingTerm(freqs, loops=tuple(keys), weight=w["tracking_df"], reference=reference, combine="softmax",
-                       temperature=temperature),
-        PhaseMarginTerm(float(pm_target_deg), "100", 2 * np.pi * 100.0, weight=w["phase_margin"]),
-    ]
-    floors = DF_PM_FLOORS_DEG if pm_floors_deg is None else pm_floors_deg
-    for k, v in floors.items():
-        if str(k) not in keys:
-            raise ValueError(f"pm_floors_deg: no loop at {k} Hz (bandwidths {keys})")
-        if w["phase_margin_floor"] > 0:
-            terms.append(PhaseMarginTerm(float(v), str(k), 2 * np.pi * float(k), weight=w["phase_margin_floor"],
-                                         name=f"phase_margin_{k}"))
-    if w["phase_slope"] > 0:
-        wl, wh = _band()
-        terms.append(PhaseSlopeTerm(wl, wh, PAPER["beta"], PAPER["M"], PAPER["N"], weight=w["phase_slope"]))
-    return LoopObjective(tuple(terms))
-
-
-def _df_sensitivity(loops, track_fractions):
-    """``{"50": (|S_1(j 2 pi f)|, ...)}`` at ``f = track_fractions * bw`` (the DF reference)."""
-    from ._loop import open_loop_hosidf
-
-    out = {}
-    for k, lp in loops.items():
-        w = 2 * np.pi * float(k) * np.asarray(track_fractions, float)
-        out[k] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, w)))))
-    return out
 
 
 def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz=(1.0,), step_ms_at_100hz=30.0,
@@ -218,10 +70,10 @@ def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz
     100/bw`` ms), and ``||e||_2/||r||_2`` (``cloc_jax.sensitivity_sweep``, settle time from the
     loop's slowest pole) at ``track_fractions * bw`` and at ``track_hz``, with
     ``dt <= dt_track_per_bw / bw``."""
-    from ._metrics import step_metrics
-    from ._references import step
-    from ._simulate import simulate
-    from ._sweep import sensitivity_sweep
+    from .._metrics import step_metrics
+    from .._references import step
+    from .._simulate import simulate
+    from .._sweep import sensitivity_sweep
 
     out = {}
     for key, loop in loops.items():
@@ -377,7 +229,7 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     if stage == "df":
         fr = tuple(okw.pop("track_fractions", (frac,)))
         okw.pop("track_fraction", None)
-        ref = _df_sensitivity(printed_loops, fr)
+        ref = df_sensitivity(printed_loops, fr)
         out["reference_df"] = {k: list(v) for k, v in ref.items()}
         obj = paper_df_objective(reference=ref, track_fractions=fr, weights=weights, pm_target_deg=pm_target_deg,
                                  **okw)
