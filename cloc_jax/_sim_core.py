@@ -129,13 +129,19 @@ def _vm(c, A):
 
 # ----------------------------------------------------------------------------- one member's reset
 def _unpack(packed):
+    """``(E_kd, M, J, E_d, c_rl, c_rl M, c_rl M^2)`` from one member's packed operand (rows)."""
     n = packed.shape[1]
-    return (packed[:n], packed[n:2 * n], packed[2 * n:3 * n], packed[3 * n], packed[3 * n + 1], packed[3 * n + 2])
+    return (packed[:n], packed[n:2 * n], packed[2 * n:3 * n], packed[3 * n:4 * n], packed[4 * n], packed[4 * n + 1],
+            packed[4 * n + 2])
 
 
-def _many(one, table, M, dt, kd, betas, w):
-    """Flows of ``w`` to several instants (independent flows in one program)."""
-    return jnp.stack([one(table, M, dt, kd, betas[i], w) for i in range(betas.shape[0])])
+def _stencil(one, table, M, dt, kd, Ed, lo, w):
+    """The flows of ``w`` to ``lo``, ``lo + d``, ``lo + 2 d`` (fractions of the step, ``d`` =
+    ``_SLOPE_DELTA``): one flow, then ``E_d = exp(M d dt)`` twice (a loop invariant), instead of
+    three flows of ``kd / 2 + 7`` products each."""
+    w0 = one(table, M, dt, kd, lo, w)
+    w1 = Ed @ w0
+    return w0, w1, Ed @ w1
 
 
 def _refine(z, bracket, packed, kd, dt, table):
@@ -143,31 +149,32 @@ def _refine(z, bracket, packed, kd, dt, table):
 
     ``bracket = (a, b, x, L)``: the sign change from side ``L`` lies in ``[a, b]`` (exact samples of
     ``rl`` at the quarters of the step), ``x`` the regula-falsi start. Safeguarded Newton: each
-    iteration evaluates ``rl`` exactly at ``x`` and 1 % of a step beside it (one-sided at the
-    step's ends), narrows the bracket and takes the Newton step on the local quadratic of those
-    values (well conditioned differences, unlike ``c_rl M z``), or bisects when that leaves the
-    bracket. Slow or near-grazing crossings (``rl'`` ~ 1e-5 per step on the paper's CLOC) converge
-    too, so the final step of :func:`_reset_tail` linearizes at the root."""
-    _, M, _, crl, _, _ = _unpack(packed)
+    iteration evaluates ``rl`` exactly at ``x`` and ``x +- d``, ``d`` = 1 % of a step (one-sided
+    within ``d`` of the step's ends; :func:`_stencil`), narrows the bracket and takes the Newton
+    step on the local quadratic of those values at ``x`` (well conditioned differences, unlike
+    ``c_rl M z``), or bisects when that leaves the bracket. Slow or near-grazing crossings
+    (``rl'`` ~ 1e-5 per step on the paper's CLOC) converge too, so the final step of
+    :func:`_reset_tail` linearizes at the root."""
+    _, M, _, Ed, crl, _, _ = _unpack(packed)
     d = _SLOPE_DELTA
     a0, b0, x0, L = bracket
 
     def it(_, st):
         x, a, b = st
-        lo, hi = jnp.maximum(x - d, 0.0), jnp.minimum(x + d, 1.0)
-        s_m, s_c, s_p = crl @ _many(flow_value, table, M, dt, kd, jnp.stack([lo, x, hi]), z).T
-        for pt, sv in ((lo, s_m), (x, s_c), (hi, s_p)):
+        # the stencil x - d, x, x + d (x, x + d, x + 2d at the step's start, x - 2d, x - d, x at its end)
+        j = jnp.where(x < d, 0, jnp.where(x > 1.0 - d, 2, 1))
+        start = x - d * j
+        s0, s1, s2 = (crl @ w for w in _stencil(flow_value, table, M, dt, kd, Ed, start, z))
+        for pt, sv in ((start, s0), (start + d, s1), (start + 2 * d, s2)):
             start_side = L * sv > 0
             inside = (pt > a) & (pt < b)
             a = jnp.where(start_side & inside, pt, a)
             b = jnp.where(~start_side & inside, pt, b)
-        hm, hp = x - lo, hi - x  # non-uniform three-point differences (hm or hp is 0 at an end)
-        hm1, hp1 = jnp.maximum(hm, 1e-300), jnp.maximum(hp, 1e-300)
-        d1 = jnp.where(hm == 0, (s_p - s_c) / hp1, jnp.where(hp == 0, (s_c - s_m) / hm1,
-                       (hm * hm * (s_p - s_c) + hp * hp * (s_c - s_m)) / (hm1 * hp1 * (hm + hp))))
-        d2 = jnp.where((hm == 0) | (hp == 0), 0.0,
-                       2.0 * (hm * (s_p - s_c) - hp * (s_c - s_m)) / (hm1 * hp1 * (hm + hp)))
-        xn = x + quad_step(s_c, d1, d2)
+        # the local quadratic at x itself: its root is x when s(x) = 0
+        s_x = jnp.where(j == 0, s0, jnp.where(j == 1, s1, s2))
+        d1 = jnp.where(j == 0, -3.0 * s0 + 4.0 * s1 - s2, jnp.where(j == 1, s2 - s0, s0 - 4.0 * s1 + 3.0 * s2)) / (2 * d)
+        d2 = (s0 - 2.0 * s1 + s2) / (d * d)
+        xn = x + quad_step(s_x, d1, d2)
         return jnp.where((xn > a) & (xn < b), xn, 0.5 * (a + b)), a, b
 
     beta1, _, _ = jax.lax.fori_loop(0, _REFINE_ITERS, it, (x0, a0, b0))
@@ -181,7 +188,7 @@ def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta
     ``dwell`` of the previous reset (``since`` s before the step) does not fire (``z_out = z_end``).
     ``fast``: flows by :func:`cloc_jax._sim_flow.flow_value` (values only), else by the
     differentiable :func:`cloc_jax._sim_flow.flow`."""
-    base, M, J, crl, crlM, crlMM = _unpack(packed)
+    base, M, J, Ed, crl, crlM, crlMM = _unpack(packed)
     JmI = J - jnp.eye(J.shape[0])
     sg = jax.lax.stop_gradient
     zs, dts, tab_s, M_s = sg(z), sg(dt), sg(table), sg(M)
@@ -193,13 +200,12 @@ def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta
     # +-d of the step; s'' only enters as a constant. The secant's end points are flowed beside
     # w1 (differentiably for the smooth blend, which needs s' and s'' with their derivatives).
     b_lo = jnp.clip(beta1 - d, 0.0, 1.0 - 2 * d)
-    betas = jnp.stack([beta1, b_lo, b_lo + d, b_lo + 2 * d])
+    w1 = one(table, M, dt, kd, beta1, z)
     if kind == "smooth":
-        W = _many(one, table, M, dt, kd, betas, z)
+        W = _stencil(one, table, M, dt, kd, Ed, b_lo, z)
     else:
-        W = jnp.concatenate([one(table, M, dt, kd, beta1, z)[None], _many(one, tab_s, M_s, dts, kd, betas[1:], zs)])
-    w1 = W[0]
-    s_lo, s_mid, s_hi = crl @ W[1], crl @ W[2], crl @ W[3]
+        W = _stencil(one, tab_s, M_s, dts, kd, sg(Ed), b_lo, zs)
+    s_lo, s_mid, s_hi = (crl @ w for w in W)
     sb = crl @ w1
     ddb = sg(dt * dt * (crlMM @ w1))
     d_sec = sg((s_hi - s_lo) / (2 * d))
@@ -271,7 +277,7 @@ class _Consts(NamedTuple):
     Phi: jax.Array  # (B, N, N)
     quarter_rows: jax.Array  # (B, 3, N) c_rl exp(M dt k/4), k = 1, 2, 3: exact interior samples of rl
     table: jax.Array  # (B, K + 1, N, N) flow tables, no derivative (see _reset_fn)
-    packed: jax.Array  # (B, 3N + 3, N)
+    packed: jax.Array  # (B, 4N + 3, N): E_kd, M, J, E_d, c_rl, c_rl M, c_rl M^2 (_unpack)
     kd: jax.Array  # (B,)
     dt: jax.Array  # (B,)
     temperature: jax.Array  # (B,)
@@ -385,9 +391,9 @@ def _make_step(sys: System, lay: Layout, c: _Consts, reg, bound, n_active, sampl
             ud0 = (1 - f) * get(k - m) + f * get(k - m - 1)
             ud1 = (1 - f) * get(k - m + 1) + f * get(k - m)
             z = z.at[:, lay.iu].set(ud0 / T[:, lay.iu]).at[:, lay.iu + 1].set((ud1 - ud0) / dt / T[:, lay.iu + 1])
+        B = z.shape[0]
         z_end = _mv(c.Phi, z)
         active = (k < n_active) & (div < 0)
-        B = z.shape[0]
         zero_i = jnp.zeros(B, jnp.int32)
         if not lay.is_reset:
             z_new, fire, frac, extra, supp = z_end, jnp.zeros(B, bool), jnp.ones(B), zero_i, jnp.zeros(B, bool)
@@ -488,7 +494,8 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
     sub = dt * jnp.exp2(-kd.astype(f64))
     Phi = expm(sys.M * dt[:, None, None])
     base = expm(sys.M * sub[:, None, None])
-    packed = jnp.concatenate([base, sys.M, sys.J, jnp.stack([sys.crl, sys.crlM, sys.crlMM], axis=1)], axis=1)
+    Ed = expm(sys.M * (_SLOPE_DELTA * dt)[:, None, None])  # the refinement stencil's spacing (_stencil)
+    packed = jnp.concatenate([base, sys.M, sys.J, Ed, jnp.stack([sys.crl, sys.crlM, sys.crlMM], axis=1)], axis=1)
     table = jax.vmap(lambda b, k: flow_table(b, k, K))(jax.lax.stop_gradient(base), kd)
     Eq = expm(jax.lax.stop_gradient(sys.M * (0.25 * dt)[:, None, None]))
     Eh = Eq @ Eq

@@ -79,6 +79,16 @@ def flow_table(base, kd, K):
     return rows[::-1]
 
 
+def _taylor(M, w, delta):
+    """``exp(M delta) w`` by the degree-``TAYLOR`` Taylor polynomial (``||M delta|| <= THETA``)."""
+    v = w
+    term = w
+    for j in range(1, TAYLOR + 1):
+        term = (M @ term) * (delta / j)
+        v = v + term
+    return v
+
+
 def flow(table, M, dt, kd, beta, w):
     """exp(M beta dt) w for beta in [0, 1] (kd binary digits of beta, Taylor remainder)."""
     K = table.shape[0] - 1
@@ -87,11 +97,7 @@ def flow(table, M, dt, kd, beta, w):
     q = jnp.floor(b * scale)
     qi = q.astype(jnp.int64)
     delta = (beta - q / scale) * dt
-    v = w
-    term = w
-    for j in range(1, TAYLOR + 1):
-        term = (M @ term) * (delta / j)
-        v = v + term
+    v = _taylor(M, w, delta)
     idx = jnp.arange(K + 1)
     bits = (idx <= kd) & (((qi >> jnp.maximum(kd - idx, 0)) & 1) == 1)
 
@@ -111,11 +117,7 @@ def flow_value(table, M, dt, kd, beta, w):
     scale = jnp.exp2(kd.astype(jnp.float64))
     q = jnp.floor(b * scale)
     delta = (b - q / scale) * dt
-    v = w
-    term = w
-    for j in range(1, TAYLOR + 1):
-        term = (M @ term) * (delta / j)
-        v = v + term
+    v = _taylor(M, w, delta)
 
     def body(state):
         v, q = state

@@ -63,12 +63,7 @@ def _smoothed():
             jax.jit(jax.jacfwd(lambda u, T: _total(fn, u, T))))
 
 
-KNOWN_T1 = ("known bug: at temperature 1 reverse and forward mode differ by 7e-6 relative (measured); the blend's "
-            "curvature is a second difference of flows over +-0.01 of a step, whose tangent's rounding differs "
-            "between the JVP and its transpose")
-
-
-@pytest.mark.parametrize("T", [0.01, 0.1, pytest.param(1.0, marks=pytest.mark.xfail(strict=True, reason=KNOWN_T1))])
+@pytest.mark.parametrize("T", [0.01, 0.1, 1.0])
 def test_smoothed_reverse_equals_forward_mode(T):
     fn, _, rev, fwd = _smoothed()
     u = jnp.asarray(fn.u0)
