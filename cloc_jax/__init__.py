@@ -12,6 +12,7 @@ from ._complex_order import complex_order_response as complex_order_response
 from ._expm import expm as expm
 from ._lti import LTI as LTI
 from ._lti import FrequencyResponse as FrequencyResponse
+from ._frd import FRDPlant as FRDPlant
 from ._lti import as_lti as as_lti
 from ._lti import corners as corners
 from ._lti import feedback as feedback

@@ -1,7 +1,9 @@
 """State-space form of a closed :class:`~cloc_jax.Loop` (the base linear system plus resets).
 
-States are stacked as ``[pre, reset element, post, plant, shaping filter]``. With the
-reference ``r`` as input:
+States are stacked as ``[pre, reset element, post, plant, shaping filter]``, with a parallel
+branch's states right after the reset element's (``[pre, reset element, parallel, post, ...]``:
+the branch and the element form one block from ``v`` to ``u_r = R v + C_par v``, of which only the
+element's states reset). With the reference ``r`` as input:
 
     x' = A x + B r            between resets,
     x+ = J x                  when the reset signal ``rl = C_rl x + D_rl r`` crosses zero,
@@ -39,6 +41,7 @@ class ClosedLoop:
         ``(n,)``, from the reference.
     C : jax.Array
         ``(6, n)``, one row per signal of ``SIGNALS`` = (e, v, u_r, u, y, rl); see :meth:`row`.
+        ``u_r`` is the input of ``post``: the reset element's output plus the parallel branch's.
     D : jax.Array
         ``(6,)``, the reference's direct part of each signal.
     J : jax.Array
@@ -113,6 +116,10 @@ def _closed_loop(loop: Loop, xp) -> ClosedLoop:
     if loop.is_reset:
         r = loop.reset
         mid = LTI(r.A, r.B, r.C, r.D, xp.zeros(()))  # the BLS (cloc_jax.base_linear_system)
+        if loop.parallel is not None:  # R_bl + C_par, block diagonal: [reset states, branch states]
+            p, nr, npar = loop.parallel, r.A.shape[0], loop.parallel.A.shape[0]
+            mid = LTI(xp.block([[r.A, xp.zeros((nr, npar))], [xp.zeros((npar, nr)), p.A]]),
+                      xp.concatenate([r.B, p.B]), xp.concatenate([r.C, p.C], axis=1), r.D + p.D, xp.zeros(()))
     else:
         mid = LTI(xp.zeros((0, 0)), xp.zeros((0, 1)), xp.zeros((1, 0)), xp.ones((1, 1)), xp.zeros(()))  # unit gain
     kp = LTI(xp.zeros((0, 0)), xp.zeros((0, 1)), xp.zeros((1, 0)), xp.reshape(xp.asarray(loop.kp, float), (1, 1)),
@@ -167,7 +174,8 @@ def _closed_loop(loop: Loop, xp) -> ClosedLoop:
         closed["rl"] = closed["v"]
         n_total = n
     J = xp.eye(n_total)
-    r0, r1 = offsets[1], offsets[1] + sizes[1]
+    r0 = offsets[1]
+    r1 = r0 + (loop.reset.A.shape[0] if loop.is_reset else 0)  # the parallel branch's states do not reset
     if loop.is_reset:
         J = _set(xp, J, (slice(r0, r1), slice(r0, r1)), loop.reset.A_rho)
     C = xp.stack([closed[s][0] for s in SIGNALS])

@@ -13,6 +13,8 @@ Loop (:class:`cloc_jax.Loop`)::
           ^-                                                                  ^ d
           +------------------------------------------------------------------------------- y
 
+(with an optional linear branch ``C_par`` from ``v`` to ``u_r``, parallel to ``R``: below.)
+
 Lur'e form. The exogenous input ``w`` (reference ``r``, or an input disturbance ``d`` added to
 the plant input), the reset element's input ``v`` and output ``u_r``, the performance output
 ``z``. With ``La = kp post P`` (everything after the reset element):
@@ -57,6 +59,24 @@ and for ``n >= 3`` (``R_bl`` adds nothing at ``n omega`` to a pure sinusoid) ``Q
 e^{j (n-1) angle V_1}`` circulates through the base linear loop: ``U_n = Q_n / (1 - G_uy R_bl)``,
 which is ``D_n``. The error's first harmonic is the DF sensitivity ``1/(1 + L_1)``.
 
+Generalized structure (Zhang, Kaczmarek, HosseinNia, arXiv:2412.13086): a linear branch
+``C_par`` from ``v`` to ``u_r`` in parallel with ``R`` (``Loop.parallel``), ``u_r = R v + C_par v``.
+The Lur'e element is then ``N = R + C_par`` (input ``v``, output ``u_r``; the G's above are
+unchanged). The branch never resets, so ``u_r = (R_bl + C_par) v + q`` with the same impulse
+response ``q`` and the derivation holds with ``N``'s HOSIDFs, ``H_1 + C_par(j w)`` and ``H_n``
+(n >= 3: a linear branch adds no harmonic to a sinusoid), and ``N``'s base linear system
+``R_bl + C_par``:
+
+    S1_wy = G_wy / (1 - G_uy (H_1 + C_par))
+    D_n   = H_n S1_wy e^{j (n - 1) angle S1_wy} / (1 - G_uy(n w) (R_bl + C_par)(n w))   odd n >= 3
+
+The TU Delft toolbox's form (``convertToLure_SF``: ``R`` alone is the nonlinearity, the branch
+sits in the base linear loop, ``G'_wz = 1/(1 + pre La C_par)``, ``G'_uz = -La G'_wz``,
+``G'_wy = pre G'_wz``, ``G'_uy = pre G'_uz`` for the reference) is the same: multiplying
+numerator and denominator by ``1 + pre La C_par`` gives ``S1_wy = pre / (1 + pre La (H_1 +
+C_par))`` and ``Sn_wy = -pre La D_n`` in both. (A branch with an integrator is fine here: only
+``C_par(j n w)`` enters, and the closed loop, not the branch, must have a periodic orbit.)
+
 Assumptions (where the prediction can be trusted):
 - (A1) above; in particular exactly two resets per period, half a period apart. The
   reconstructed reset signal ``sum_n SF(j n w) Sn_wy`` is counted on ``n_grid`` samples:
@@ -96,6 +116,7 @@ import numpy as np
 
 from ._closed_loop import closed_loop
 from ._expm import expm
+from ._frd import FRDPlant, check_frd_range, evaluate_blocks, highest_odd
 from ._hosidf import OMEGA_MAX
 from ._linalg import solve as _solve
 from ._loop import Loop
@@ -235,7 +256,11 @@ def _blocks(loop: Loop, s):
         blocks.append(base_linear_system(loop.reset))
         if loop.shaping is not None:
             blocks.append(loop.shaping)
-    values = evaluate_many([(b, s) for b in blocks]) + [jnp.ones_like(s)] * (5 - len(blocks))
+    pairs = [(b, s) for b in blocks]
+    if isinstance(loop.plant, FRDPlant):  # data read only where used: n = 1, and odd n of a reset loop
+        n = np.arange(1, s.shape[-1] + 1)
+        pairs[2] = (loop.plant, jnp.where((n == 1) | ((n % 2 == 1) & loop.is_reset), s, s[..., :1]))
+    values = evaluate_blocks(pairs) + [jnp.ones_like(s)] * (5 - len(blocks))
     pre, post, plant, rbl, sf = values
     return pre, loop.kp * post * plant, plant, rbl, sf
 
@@ -330,6 +355,10 @@ def closed_loop_hosidf_unchecked(loop: Loop, omega, n_max: int = 15, n_grid: int
         H = _hosidf_odd(loop.reset, w, phi, n_max)
     else:
         H = jnp.zeros(w.shape + (n_max,), jnp.complex128).at[:, 0].set(1.0)
+    if loop.parallel is not None:  # generalized structure: R + C_par is the Lur'e element (module docstring)
+        cpar = evaluate_many([(loop.parallel, s)])[0]
+        H = H.at[:, 0].add(cpar[:, 0])  # H_1 -> H_1 + C_par(j w); H_n, n >= 3, unchanged
+        rbl = rbl + cpar  # R_bl -> R_bl + C_par: the harmonics circulate through the branch too
     v, e = _lure(loop.is_reset, n_max, H, pre, la, plant, rbl, "r")
     vd, y = _lure(loop.is_reset, n_max, H, pre, la, plant, rbl, "d")
     rl, rld = sf * v, sf * vd
@@ -347,8 +376,11 @@ def closed_loop_hosidf_unchecked(loop: Loop, omega, n_max: int = 15, n_grid: int
 _compiled = jax.jit(closed_loop_hosidf_unchecked, static_argnums=(2, 3))
 
 
-def _bls_stable(loop: Loop) -> bool:
-    """Every eigenvalue of the base linear closed loop in the open left half-plane (numpy)."""
+def _bls_stable(loop: Loop) -> bool | None:
+    """Every eigenvalue of the base linear closed loop in the open left half-plane (numpy); None for
+    an FRD plant (frequency-response data have no eigenvalues: stability is not decided)."""
+    if isinstance(loop.plant, FRDPlant):
+        return None
     A = np.asarray(closed_loop(loop).A)
     return bool(A.size == 0 or np.all(np.linalg.eigvals(A).real < 0))
 
@@ -365,6 +397,10 @@ def _check(where, loop, omega, n_max, n_grid):
     if is_concrete(omega) and np.any(n_max * np.asarray(omega) > OMEGA_MAX):
         raise ValueError(f"omega must be <= {OMEGA_MAX:.0e} / n_max rad/s (n_max = {n_max}; the resolvents overflow "
                          f"beyond), got {float(np.max(np.asarray(omega))):.6g}")
+    if isinstance(loop.plant, FRDPlant) and is_concrete(omega):  # the data must cover every harmonic used
+        top = highest_odd(n_max) if loop.is_reset else 1
+        check_frd_range(where, loop.plant, np.asarray(omega), 1)
+        check_frd_range(where, loop.plant, top * np.asarray(omega), top)
     return omega, n_max, n_grid
 
 
@@ -432,7 +468,10 @@ def closed_loop_hosidf(loop: Loop, omega, n_max: int = 15, n_grid: int = 1024) -
     -----
     Differentiable in every parameter of ``loop`` (``closed_loop_hosidf_unchecked`` inside a
     trace); the reset count is piecewise constant. Formulas, conventions and assumptions are
-    in the module docstring.
+    in the module docstring. An FRD plant (:class:`cloc_jax.FRDPlant`) is read at ``n omega`` for
+    ``n = 1`` and every odd ``n <= n_max`` (exact where its grid holds them, interpolated between
+    its points, a ValueError above it); its base linear loop's stability is not decided from
+    data, so ``bls_stable`` is None and ``trusted`` False.
 
     Examples
     --------

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
+from ._frd import FRDPlant, check_frd_range, evaluate_blocks, require_state_space
 from ._linalg import solve as _solve
 from ._loop import Loop
 from ._lti import evaluate_many, gain, series
@@ -100,7 +101,8 @@ def hbeta_curves(loop: Loop, omega, k: int | None = None):
     Parameters
     ----------
     loop : Loop
-        A loop with a reset element.
+        A loop with a reset element; its plant may be frequency-response data
+        (:class:`cloc_jax.FRDPlant`, read at ``omega``, a ValueError outside its grid).
     omega : array_like
         Frequency in rad/s, > 0.
     k : int, optional
@@ -114,6 +116,9 @@ def hbeta_curves(loop: Loop, omega, k: int | None = None):
     check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
     if not loop.is_reset:
         raise ValueError("hbeta_curves needs a loop with a reset element (reset= or cglp= in make_loop)")
+    if loop.parallel is not None:  # its Lur'e system differs (Hosseini & HosseinNia, arXiv:2502.09309)
+        raise ValueError("hbeta_curves: a loop with a parallel branch (parallel= in make_loop) is not supported; "
+                         "check the base linear loop's stability with cloc_jax.closed_loop_hosidf(...).bls_stable")
     if k is None:
         k = _reset_index(loop)
     k = check_int("k", k, minimum=0)
@@ -126,6 +131,7 @@ def hbeta_curves(loop: Loop, omega, k: int | None = None):
         return nx.reshape(omega.shape), ny.reshape(omega.shape)
     # concrete: padded to a multiple of _CHUNK points, so grids of any length share one program
     w = np.asarray(omega).reshape(-1)
+    check_frd_range("hbeta_curves", loop.plant, w)
     total = -(-w.size // _CHUNK) * _CHUNK
     nx, ny = _hbeta_curves_compiled(loop, jnp.asarray(np.concatenate([w, np.full(total - w.size, w[-1])])), k)
     nx, ny = (np.asarray(a)[:w.size].reshape(omega.shape) for a in (nx, ny))
@@ -134,9 +140,14 @@ def hbeta_curves(loop: Loop, omega, k: int | None = None):
 
 def _hbeta_curves(loop: Loop, omega, k: int):
     el = loop.reset
-    G = series(loop.pre, loop.post, gain(loop.kp), loop.plant)
-    blocks = [G] if loop.shaping is None else [G, loop.shaping]
-    g, *rest = evaluate_many([(b, 1j * omega) for b in blocks])  # one solve for both (compile time)
+    if isinstance(loop.plant, FRDPlant):  # frequency-response data: the linear part times the data
+        blocks = [series(loop.pre, loop.post, gain(loop.kp)), loop.plant] + ([] if loop.shaping is None else [loop.shaping])
+        g_lin, p, *rest = evaluate_blocks([(b, 1j * omega) for b in blocks])
+        g = g_lin * p
+    else:
+        G = series(loop.pre, loop.post, gain(loop.kp), loop.plant)
+        blocks = [G] if loop.shaping is None else [G, loop.shaping]
+        g, *rest = evaluate_many([(b, 1j * omega) for b in blocks])  # one solve for both (compile time)
     sf = rest[0] if rest else 1.0
     n = el.n_states
     ek = jnp.zeros((n,)).at[k].set(1.0)
@@ -207,11 +218,23 @@ def hbeta_test(loop: Loop, omega=None) -> HBetaResult:
     Returns
     -------
     HBetaResult
+
+    Raises
+    ------
+    TypeError
+        An FRD plant (:class:`cloc_jax.FRDPlant`): the decision needs the base linear loop's
+        eigenvalues and the limit of ``w^2 Re H_beta`` as ``w -> inf``, which data do not give
+        (:func:`hbeta_curves` computes ``N_x``, ``N_y`` from them).
     """
     require_x64("hbeta_test")
     check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
+    require_state_space(loop.plant, "hbeta_test (it needs the base linear loop's eigenvalues and the limit of "
+                        "w^2 Re H_beta as w -> inf; hbeta_curves computes N_x, N_y from frequency-response data)")
     if not loop.is_reset:
         raise ValueError("hbeta_test needs a loop with a reset element (reset= or cglp= in make_loop)")
+    if loop.parallel is not None:  # its Lur'e system differs (Hosseini & HosseinNia, arXiv:2502.09309)
+        raise ValueError("hbeta_test: a loop with a parallel branch (parallel= in make_loop) is not supported; "
+                         "check the base linear loop's stability with cloc_jax.closed_loop_hosidf(...).bls_stable")
     gam = np.diag(np.asarray(loop.reset.A_rho))
     if np.any(np.abs(gam) > 1):
         return HBetaResult(False, float("nan"), (np.nan, np.nan), np.zeros(0), np.zeros(0), np.zeros(0),

@@ -35,8 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._expm import expm
+from ._frd import check_frd_range, evaluate_blocks
 from ._linalg import solve as _solve
-from ._lti import LTI, evaluate_many
+from ._lti import LTI
 from ._pytree import pytree_dataclass, static, strong_leaves
 from ._validate import as_float_array, check_finite, check_int, check_positive, check_type, is_concrete, require_x64
 
@@ -102,6 +103,13 @@ class HosidfChain:
     takes_phase : bool
         True for a bare reset element, whose reset phase is an input; False when the system
         defines its own reset signal (static).
+    parallel : LTI or None
+        Linear branch in parallel with the element (same input, outputs summed). Linear and
+        time-invariant, it maps ``sin(w t)`` to its first harmonic only, so it adds
+        ``C_par(j w)`` to ``H_1^R`` and nothing to ``n >= 3``: ``H_n^R + [n = 1] C_par(j w)``
+        replaces ``H_n^R`` above. Its states stay out of the element's periodic orbit (the
+        branch may hold an integrator, whose response to a sinusoid has a free offset but the
+        same first harmonic).
     """
 
     element: ResetElement | None
@@ -110,6 +118,7 @@ class HosidfChain:
     post: tuple
     gain: jax.Array | None
     takes_phase: bool = static(default=False)
+    parallel: LTI | None = None
 
 
 def chain_hosidf_unchecked(chain: HosidfChain, omega, n=1, phi=0.0):
@@ -119,10 +128,12 @@ def chain_hosidf_unchecked(chain: HosidfChain, omega, n=1, phi=0.0):
     if static_n and (n % 2 == 0 or (chain.element is None and n != 1)):
         return jnp.zeros(omega.shape, jnp.complex128)
     wn = omega if static_n and n == 1 else n * omega
-    before = [b for b in (chain.pre, chain.shaping) if b is not None]
-    values = evaluate_many([(b, 1j * omega) for b in before] + [(b, 1j * wn) for b in chain.post])
+    with_par = chain.parallel is not None and not (static_n and n != 1)  # the branch adds to n = 1 only
+    before = [b for b in (chain.pre, chain.shaping) if b is not None] + ([chain.parallel] if with_par else [])
+    values = evaluate_blocks([(b, 1j * omega) for b in before] + [(b, 1j * wn) for b in chain.post])  # FRD plants too
     pre = values.pop(0) if chain.pre is not None else None
     sf = values.pop(0) if chain.shaping is not None else None
+    par = values.pop(0) if with_par else None
     after = None
     if chain.post:
         after = values[0] if chain.gain is None else chain.gain * values[0]
@@ -133,6 +144,8 @@ def chain_hosidf_unchecked(chain: HosidfChain, omega, n=1, phi=0.0):
     if sf is not None:
         phi = jnp.angle(sf)  # the reset signal SF v leads v by angle SF(j w), eq. (varphi_sf)
     h = hosidf_unchecked(chain.element, omega, n, phi)
+    if par is not None:  # the linear branch's output is C_par(j w) v: first harmonic only
+        h = h + par if static_n else jnp.where(n == 1, h + par, h)
     if pre is not None:  # v = |pre| sin(w t + angle pre): harmonic n scales by |pre|, shifts by n angle pre
         h = h * jnp.abs(pre) * jnp.exp(1j * n * jnp.angle(pre))
     return h if after is None else h * after
@@ -231,6 +244,9 @@ def chain_hosidf(chain: HosidfChain, omega, n: int = 1, phi=0.0, *, check_orbit:
     size = w.size
     if size == 0:
         return jnp.zeros(shape, jnp.complex128)
+    if not (n % 2 == 0 or (chain.element is None and n != 1)):  # an FRD plant is needed at n omega
+        for b in chain.post:
+            check_frd_range(check_orbit or "open_loop_hosidf", b, n * w, n)
     total = -(-size // CHUNK) * CHUNK
     w = np.concatenate([w, np.full(total - size, w[-1])])  # repeats a valid frequency
     p = np.concatenate([p, np.full(total - size, p[-1])])

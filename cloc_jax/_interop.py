@@ -7,7 +7,8 @@ holds enough to rebuild it:
 cloc_jax                       python-control                         back
 =============================  =====================================  ======================
 ``LTI``                        ``StateSpace``                         ``from_control`` / ``as_lti``
-``FrequencyResponse``          ``FrequencyResponseData``              ``from_control``
+``FrequencyResponse``,         ``FrequencyResponseData``              ``from_control`` (an
+``FRDPlant``                                                          ``FRDPlant``)
 ``Loop`` (linear; a reset      ``StateSpace`` of its open loop,       (``make_loop`` of the
 loop's base linear system      closed loop, sensitivity or            plant and controller)
 with ``bls=True``)             controller (``which=``)
@@ -20,7 +21,10 @@ with ``bls=True``)             controller (``which=``)
 Delays: python-control's ``StateSpace`` has no input delay, so a block or loop with one
 raises a ValueError unless ``pade=N`` asks for the order-``N`` Pade approximation
 ``control.pade(delay, N)`` in series (closed loops are closed after the approximation).
-python-control ``StateSpace``/``TransferFunction`` come back without a delay (they carry none).
+python-control systems carry no delay: ``from_control(sys, delay=tau)`` adds an input delay
+(``LTI.delay``; for an FRD ``FRDPlant.delay``, its data then taken as the delay-free part). A loop
+with an FRD plant converts only its controller (``which="controller"``); its data convert with
+``to_control(loop.plant)``.
 A ``ClosedLoop`` holds no delay either (its form leaves the plant's delay to the simulator):
 for a delayed plant convert the ``Loop`` with ``which="closed", pade=N`` instead.
 """
@@ -29,8 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._lti import LTI, FrequencyResponse, as_lti, feedback, series, tf
-from ._validate import check_positive
+from ._frd import frd_from_control, require_state_space
+from ._lti import LTI, FrequencyResponse, as_lti, feedback, series, ss, tf
+from ._validate import check_finite, check_positive, check_scalar
 
 __all__ = ["to_frd", "to_control", "from_control"]
 
@@ -130,7 +135,8 @@ def to_control(obj, *, which: str = "open", pade=None, bls: bool = False, name=N
     Parameters
     ----------
     obj : LTI, Loop, ClosedLoop, CgLp, ResetElement, FrequencyResponse or SimulationResult
-        The object to convert.
+        The object to convert (an :class:`~cloc_jax.FRDPlant` is a ``FrequencyResponse``: its
+        data, delay included).
     which : {"open", "closed", "sensitivity", "controller"}
         For a :class:`~cloc_jax.Loop`: the open loop ``L = C P`` (default), the closed loop
         ``T = L / (1 + L)`` (reference to output), the sensitivity ``S = 1 / (1 + L)``
@@ -183,6 +189,8 @@ def to_control(obj, *, which: str = "open", pade=None, bls: bool = False, name=N
         ctrl = linear_controller(obj)
         if which == "controller":
             return _state_space(_rational(ctrl, pade, "the controller"), name)
+        require_state_space(obj.plant, f"to_control(loop, which={which!r}) (only which='controller' converts a loop "
+                                       "with an FRD plant; to_control(loop.plant) gives its data as an FRD)")
         L = _rational(series(ctrl, obj.plant), pade, "the loop (its plant)")
         if which == "open":
             return _state_space(L, name)
@@ -208,27 +216,33 @@ def to_control(obj, *, which: str = "open", pade=None, bls: bool = False, name=N
                     "CgLp, ResetElement, FrequencyResponse or SimulationResult")
 
 
-def from_control(sys):
+def from_control(sys, delay=0.0):
     """A python-control object as its cloc_jax counterpart.
 
     Parameters
     ----------
     sys : control.StateSpace, control.TransferFunction or control.FrequencyResponseData
         SISO, continuous time.
+    delay : float
+        Input delay in seconds, >= 0 (default 0), added to ``sys`` (python-control systems carry
+        none): the result is ``sys(s) e^{-s delay}``, held as :class:`~cloc_jax.LTI` holds its
+        delay (``.delay``); for an FRD its data are the delay-free part.
 
     Returns
     -------
-    LTI or FrequencyResponse
-        An :class:`~cloc_jax.LTI` (no delay: python-control systems carry none) for a
-        state-space or transfer-function system (:func:`cloc_jax.as_lti`); a
-        :class:`~cloc_jax.FrequencyResponse` at the FRD's frequencies, with its name.
+    LTI or FRDPlant
+        An :class:`~cloc_jax.LTI` for a state-space or transfer-function system
+        (:func:`cloc_jax.as_lti`); an :class:`~cloc_jax.FRDPlant` (a
+        :class:`~cloc_jax.FrequencyResponse` that serves as a plant) at the FRD's frequencies,
+        with its name.
 
     Raises
     ------
     TypeError
         Not a python-control system.
     ValueError
-        MIMO or discrete time.
+        MIMO or discrete time; ``delay`` negative or not finite; FRD data that
+        :class:`~cloc_jax.FRDPlant` refuses (zeros, repeated frequencies).
 
     Examples
     --------
@@ -239,14 +253,14 @@ def from_control(sys):
     1.0
     """
     control = _control()
+    check_scalar("delay", delay)
+    check_finite("delay", delay)
+    if float(np.asarray(delay)) < 0:
+        raise ValueError(f"delay must be >= 0 seconds (an input delay), got {float(np.asarray(delay))}")
     if isinstance(sys, control.FrequencyResponseData):
-        if sys.ninputs != 1 or sys.noutputs != 1:
-            raise ValueError(f"only SISO data are supported, got {sys.ninputs} inputs, {sys.noutputs} outputs")
-        import jax.numpy as jnp
-
-        values = np.asarray(sys.frdata, complex).reshape(-1)
-        return FrequencyResponse(jnp.asarray(values), jnp.asarray(np.asarray(sys.omega, float)), name=sys.name)
+        return frd_from_control(sys, "sys", float(np.asarray(delay)))
     if isinstance(sys, (control.StateSpace, control.TransferFunction)):
-        return as_lti(sys)
+        g = as_lti(sys)
+        return g if float(np.asarray(delay)) == 0.0 else ss(g.A, g.B, g.C, g.D, delay)
     raise TypeError(f"from_control takes a python-control StateSpace, TransferFunction or FrequencyResponseData, "
                     f"got {type(sys).__name__}")

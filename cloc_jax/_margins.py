@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._frd import FRDPlant
 from ._hosidf import chain_hosidf
 from ._loop import Loop, open_loop_hosidf_compiled, open_loop_hosidf_unchecked
 from ._validate import as_float_array, check_positive, check_type, require_x64
@@ -87,7 +88,9 @@ def phase_margin(loop: Loop, omega=None) -> PhaseMargin:
     loop : Loop
     omega : array_like, optional
         1-D increasing grid (rad/s, > 0, at least 2 points) on which crossovers are bracketed;
-        default ``logspace(-2, 8, 6001)``.
+        default ``logspace(-2, 8, 6001)``, or 6001 log-spaced points over the data's range for an
+        FRD plant (:class:`cloc_jax.FRDPlant`: between its points the crossover is refined on its
+        interpolation; outside them a ValueError).
 
     Returns
     -------
@@ -109,8 +112,7 @@ def phase_margin(loop: Loop, omega=None) -> PhaseMargin:
     require_x64("phase_margin")
     check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
     if omega is None:
-        a, b, k = DEFAULT_GRID
-        omega = np.logspace(np.log10(a), np.log10(b), k)
+        omega = _margin_grid(None, "phase_margin", loop)
     omega = as_float_array("omega", omega)
     check_positive("omega", omega, unit="rad/s")
     om = np.asarray(omega)
@@ -203,9 +205,12 @@ def _margin_response(loop, where: str):
     return loop, lambda w: np.asarray(chain_hosidf(chain, np.asarray(w, np.float64), 1, check_orbit=where))
 
 
-def _margin_grid(omega, where: str) -> np.ndarray:
+def _margin_grid(omega, where: str, loop=None) -> np.ndarray:
     if omega is None:
         a, b, k = DEFAULT_GRID
+        if loop is not None and isinstance(loop.plant, FRDPlant):  # the data's range (no extrapolation)
+            a, b = loop.plant.omega_range
+            return np.clip(np.logspace(np.log10(a), np.log10(b), k), a, b)
         return np.logspace(np.log10(a), np.log10(b), k)
     omega = as_float_array("omega", omega)
     check_positive("omega", omega, unit="rad/s")
@@ -299,11 +304,12 @@ def stability_margins(loop, omega=None, *, returnall: bool = False) -> Stability
     Parameters
     ----------
     loop : Loop, LTI or python-control system
-        A :class:`cloc_jax.Loop`, or the open-loop transfer function ``L`` itself.
+        A :class:`cloc_jax.Loop`, or the open-loop transfer function ``L`` itself (also as
+        frequency-response data: an :class:`cloc_jax.FRDPlant` or python-control FRD).
     omega : array_like, optional
         Strictly increasing 1-D grid (rad/s, > 0, at least 3 points) on which crossovers and
-        minima are bracketed; default ``logspace(-2, 8, 6001)``. Features between two grid
-        points (a pair of crossings) are not seen.
+        minima are bracketed; default ``logspace(-2, 8, 6001)`` (for an FRD plant: 6001 points
+        over the data's range). Features between two grid points (a pair of crossings) are not seen.
     returnall : bool
         Every margin found, as arrays sorted by frequency (python-control's ``returnall``).
 
@@ -322,7 +328,7 @@ def stability_margins(loop, omega=None, *, returnall: bool = False) -> Stability
     """
     require_x64("stability_margins")
     loop, evaluate = _margin_response(loop, "stability_margins")
-    om = _margin_grid(omega, "stability_margins")
+    om = _margin_grid(omega, "stability_margins", loop)
     x = np.log(om)
     L = evaluate(om)
     # gain crossovers: log|L_1| = 0

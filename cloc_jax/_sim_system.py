@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
+from ._frd import require_state_space
 from ._loop import Loop
 from ._lti import gain
 from ._references import Reference, as_reference
@@ -65,9 +66,11 @@ class Layout:
 
 def layout(loop: Loop, delayed: bool) -> Layout:
     """The :class:`Layout` of ``loop`` (from its static structure; no tracing)."""
+    require_state_space(loop.plant, "the simulator")
     n_reset = loop.reset.n_states if loop.is_reset else 0
     n_sf = loop.shaping.n_states if (loop.is_reset and loop.shaping is not None) else 0
-    n = loop.pre.n_states + n_reset + loop.post.n_states + loop.plant.n_states + n_sf
+    n_par = loop.parallel.n_states if loop.parallel is not None else 0  # closed_loop's order: after the reset states
+    n = loop.pre.n_states + n_reset + n_par + loop.post.n_states + loop.plant.n_states + n_sf
     if not delayed:
         return Layout(n + 2, n, -1, loop.is_reset)
     return Layout(n + 4, n, n + 2, loop.is_reset)
@@ -75,6 +78,7 @@ def layout(loop: Loop, delayed: bool) -> Layout:
 
 def build(loop: Loop, reference: Reference, delayed: bool) -> System:
     """The balanced augmented :class:`System` of ``loop`` tracking ``reference`` (module docstring)."""
+    require_state_space(loop.plant, "the simulator")
     S, w0 = reference.generator()
     if not delayed:
         cl = closed_loop(loop)

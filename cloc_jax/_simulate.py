@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._frd import require_state_space
 from ._loop import Loop
 from ._references import Reference, as_reference
 from ._reset_timing import Regularization, ResetTiming, as_regularization, as_timing
@@ -100,6 +101,7 @@ class SimulationDivergedError(ArithmeticError):
 def _check_loop(loop: Loop):
     if not isinstance(loop, Loop):
         raise TypeError(f"loop must be a cloc_jax.Loop (see make_loop / paper_example), got {type(loop).__name__}")
+    require_state_space(loop.plant, "the simulator")
     for path, leaf in jax.tree_util.tree_leaves_with_path(loop):
         if is_concrete(leaf) and not np.all(np.isfinite(np.asarray(leaf))):
             name = jax.tree_util.keystr(path)

@@ -10,6 +10,8 @@ reference ``r`` and an input disturbance ``d`` added to the plant input:
 
     e = r - y,  v = pre(e),  u_r = R(v),  u = kp post(u_r),  y = P(u + d),  rl = SF(v).
 
+A parallel branch (``Loop.parallel``) adds ``C_par(v)`` to ``u_r``; its states (last in ``x``) never reset.
+
 One input is ``sin(omega t)``, the other zero. The generator ``g = [sin, cos]`` is appended
 (``g' = omega [[0, 1], [-1, 0]] g``), so ``z = [x, g]`` flows exactly as ``z(t) = expm(M t) z(0)``
 between resets; at every zero crossing of ``rl`` the reset element's block of ``x`` is
@@ -180,10 +182,12 @@ def loop_model(loop, shaping=None) -> LoopModel:
     if shaping is not None:
         Asf, Bsf, Csf, Dsf = (np.atleast_2d(np.asarray(m, float)) for m in shaping)
     kp = float(np.asarray(loop.kp))
-    sizes = [Ape.shape[0], Ar.shape[0], Apo.shape[0], Ap.shape[0], Asf.shape[0]]
+    # a parallel branch v -> u_r (Loop.parallel, never reset): its states last, after the shaping filter's
+    Apa, Bpa, Cpa, Dpa = _blk(getattr(loop, "parallel", None))
+    sizes = [Ape.shape[0], Ar.shape[0], Apo.shape[0], Ap.shape[0], Asf.shape[0], Apa.shape[0]]
     off = np.concatenate([[0], np.cumsum(sizes)])
     n = int(off[-1])
-    sl = [slice(off[i], off[i + 1]) for i in range(5)]
+    sl = [slice(off[i], off[i + 1]) for i in range(6)]
     # Linear functions of w = [x, r, d, e] as row vectors of length n + 3.
     W = n + 3
     ir, id_, ie = n, n + 1, n + 2
@@ -200,7 +204,7 @@ def loop_model(loop, shaping=None) -> LoopModel:
 
     e_sym = unit(ie)
     v = xrow(sl[0], Cpe[0]) + Dpe[0, 0] * e_sym
-    ur = xrow(sl[1], Cr[0]) + Dr[0, 0] * v
+    ur = xrow(sl[1], Cr[0]) + Dr[0, 0] * v + xrow(sl[5], Cpa[0]) + Dpa[0, 0] * v
     upost = xrow(sl[2], Cpo[0]) + Dpo[0, 0] * ur
     u = kp * upost
     y = xrow(sl[3], Cp[0]) + Dp[0, 0] * (u + unit(id_))
@@ -218,7 +222,7 @@ def loop_model(loop, shaping=None) -> LoopModel:
     # State equations.
     F = np.zeros((n, n + 2))
     blocks = [(Ape, Bpe, sig["e"]), (Ar, Br, sig["v"]), (Apo, Bpo, sig["u_r"]),
-              (Ap, Bp, sig["u"] + np.eye(n + 2)[id_]), (Asf, Bsf, sig["v"])]
+              (Ap, Bp, sig["u"] + np.eye(n + 2)[id_]), (Asf, Bsf, sig["v"]), (Apa, Bpa, sig["v"])]
     for s, (Ab, Bb, inp) in zip(sl, blocks):
         k = s.stop - s.start
         if k == 0:

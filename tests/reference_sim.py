@@ -8,6 +8,8 @@ algebraic signals ``S = [e, v, u_r, q, u, y, rl]``:
     e = r - y,  v = C_pre x + D_pre e,  u_r = C_R x + D_R v,  q = C_post x + D_post u_r,
     u = kp q,   y = C_P x + D_P u,      rl = C_SF x + D_SF v     (rl = v without a shaping filter)
 
+(a parallel branch ``Loop.parallel`` appends its states to ``X`` and adds ``C_par x + D_par v`` to ``u_r``)
+
 is ``(I - F) S = G X + H r``, solved once by ``numpy.linalg.solve``; then ``X' = A_blk X + B_blk S``.
 
 The reference ``r`` is produced by a generator appended to the state (step: one state, ``r' = 0``;
@@ -50,6 +52,9 @@ def assemble(loop):
         blocks.append(("sf",) + _blk(loop.shaping))
     else:
         blocks.append(("sf", np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), 0.0))
+    par = getattr(loop, "parallel", None)  # a linear branch v -> u_r beside the reset element, never reset
+    if par is not None:
+        blocks.append(("par",) + _blk(par))
     has_sf = loop.reset is not None and loop.shaping is not None
     sizes = [b[1].shape[0] for b in blocks]
     off = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
@@ -74,6 +79,10 @@ def assemble(loop):
     _, _, C, D = get["reset"]
     G[si["u_r"], idx["reset"]] = C[0]
     F[si["u_r"], si["v"]] = D
+    if par is not None:  # u_r += C_par x_par + D_par v
+        _, _, C, D = get["par"]
+        G[si["u_r"], idx["par"]] = C[0]
+        F[si["u_r"], si["v"]] += D
     # q = post(u_r)
     _, _, C, D = get["post"]
     G[si["q"], idx["post"]] = C[0]
@@ -92,7 +101,7 @@ def assemble(loop):
     Sx, Sr = W[:, :n], W[:, n]
     A = np.zeros((n, n))
     Br = np.zeros(n)
-    inputs = {"pre": "e", "reset": "v", "post": "u_r", "plant": "u", "sf": "v"}
+    inputs = {"pre": "e", "reset": "v", "post": "u_r", "plant": "u", "sf": "v", "par": "v"}
     for name, (Ab, Bb, _, _) in get.items():
         sl = idx[name]
         if Ab.shape[0] == 0:

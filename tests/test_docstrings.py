@@ -32,7 +32,7 @@ CORE = {
     # the simulator (docstrings completed in session 2)
     "cloc_jax._simulate", "cloc_jax._sim_core", "cloc_jax._sim_system", "cloc_jax._reset_timing",
     # sigma measures and the lead's corner (issue 14)
-    "cloc_jax._sigma", "cloc_jax._lead_corner",
+    "cloc_jax._sigma", "cloc_jax._lead_corner", "cloc_jax._frd",
 }
 
 
