@@ -1,8 +1,14 @@
-"""``python -m benchmarks [--quick] [--only NAME ...] [--out DIR] [--list]``."""
+"""``python -m benchmarks [--quick] [--only NAME ...] [--budget S] [--out DIR] [--list]``.
+
+``--budget S`` caps the wall time of the benchmarks that take a budget (``tune_sim``: each of its
+two optimizers, compile included), through ``$CLOC_JAX_BENCH_BUDGET_S``, which the child processes
+inherit.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import discover, run_benchmarks
@@ -13,6 +19,8 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="small sizes, about a minute in all")
     parser.add_argument("--only", nargs="+", metavar="NAME", help=f"run only these (of: {', '.join(discover())})")
     parser.add_argument("--out", metavar="DIR", help="output folder (default benchmarks/results[/quick])")
+    parser.add_argument("--budget", type=float, metavar="S",
+                        help="wall-time cap in s for the benchmarks that take one (tune_sim: per optimizer)")
     parser.add_argument("--list", action="store_true", help="list the benchmarks and exit")
     parser.add_argument("--in-process", action="store_true",
                         help="run every benchmark in this process (default: one child process each)")
@@ -21,6 +29,10 @@ def main(argv=None) -> int:
     if args.list:
         print("\n".join(discover()))
         return 0
+    if args.budget is not None:
+        if not args.budget > 0:
+            parser.error(f"--budget must be > 0 s, got {args.budget}")
+        os.environ["CLOC_JAX_BENCH_BUDGET_S"] = repr(float(args.budget))
     names = args.only
     if names:
         unknown = sorted(set(names) - set(discover()))

@@ -408,8 +408,72 @@ def plot_sensitivity(freqs_hz, ratio, *, ax=None, dB=True, label=None, Hz=True, 
 _TERM_UNITS = {"phase": "deg²", "gain": "dB²", "harmonics": "%²", "level": "dB²"}
 
 
+def _saved_run(history):
+    """A tuning run read back from disk as a mapping: a result file (``tune_paper_cloc``'s dict, the
+    ``result.json`` of ``cloc-jax tune-loop``, the ``tuned.json`` of ``cloc-jax tune``), a checkpoint
+    (``{"state": {"history": ...}}``), or a path to one of them or to the folder that holds it."""
+    import json
+    import os
+    from pathlib import Path
+
+    if isinstance(history, (str, os.PathLike)):
+        path = Path(history)
+        if path.is_dir():
+            found = [path / n for n in ("result.json", "tuned.json", "checkpoint.json") if (path / n).is_file()]
+            if not found:
+                raise ValueError(f"history: folder {path} holds no result.json, tuned.json or checkpoint.json")
+            path = found[0]
+        try:
+            history = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"history: cannot read the tuning run {path}: {exc}") from None
+        if not isinstance(history, Mapping):
+            raise ValueError(f"history: {path} is not a JSON object of a tuning run")
+    if isinstance(history.get("state"), Mapping) and "history" in history["state"]:
+        return {"history": history["state"]["history"]}  # a checkpoint: the total per step only
+    return history
+
+
+def _saved_parts(d: Mapping):
+    """``_history_parts`` of a saved run (a mapping with ``"history"``)."""
+    total = np.asarray(d["history"], float).ravel()
+    weights = None
+    if isinstance(d.get("objective"), Sequence):  # tune_paper_cloc: [{"name", "weight", ...}]
+        weights = {str(t["name"]): float(t["weight"]) for t in d["objective"]
+                   if isinstance(t, Mapping) and "name" in t and "weight" in t}
+    elif isinstance(d.get("weights"), Mapping):
+        weights = {str(k): float(v) for k, v in d["weights"].items()}
+    elif isinstance(d.get("config"), Mapping) and isinstance(d["config"].get("problem"), Mapping) \
+            and isinstance(d["config"]["problem"].get("weights"), Mapping):  # cloc-jax tune's tuned.json
+        weights = {str(k): float(v) for k, v in d["config"]["problem"]["weights"].items()}
+    ends = {}
+    terms = d.get("terms")
+    if isinstance(terms, Mapping) and terms and all(isinstance(v, Mapping) for v in terms.values()):
+        # cloc-jax tune-loop: {"name": {"start", "end", "weight", ...}}
+        ends = {str(k): (float(v["start"]), float(v["end"])) for k, v in terms.items() if "start" in v and "end" in v}
+        weights = {str(k): float(v["weight"]) for k, v in terms.items() if "weight" in v} or weights
+    else:
+        for final_name, start_name in (("loss_terms", "start_loss_terms"), ("terms", "start_terms")):
+            final, first = d.get(final_name), d.get(start_name)
+            if isinstance(final, Mapping) and isinstance(first, Mapping):
+                ends = {str(k): (float(first[k]), float(final[k])) for k in final if k in first}
+                break
+    if weights is not None and ends and all(k in weights for k in ends):
+        ends = {k: (weights[k] * a, weights[k] * b) for k, (a, b) in ends.items() if weights[k] != 0.0}
+        return total, {}, ends, True
+    return total, {}, ends, False
+
+
 def _history_parts(history):
     """``(total, {term: per-step array}, {term: (start, final)}, weighted)`` from the accepted inputs."""
+    import os
+
+    if isinstance(history, (str, os.PathLike)) or (isinstance(history, Mapping) and (
+            "history" in history or isinstance(history.get("state"), Mapping))):
+        history = _saved_run(history)
+        if "history" not in history:
+            raise ValueError("history: the tuning run holds no 'history' (per-step losses)")
+        return _saved_parts(history)
     if isinstance(history, Mapping):
         curves = {str(k): np.asarray(v, float).ravel() for k, v in history.items()}
         total = curves.pop("loss", None)
@@ -429,8 +493,9 @@ def _history_parts(history):
             ends = {str(k): (float(first[k]), float(final[k])) for k in final if k in first and k not in curves}
             break
     if total is None and not curves:
-        raise TypeError("history must be an array of losses, a mapping {term: losses}, or a tuner result "
-                        f"(history / loss_history / losses), got {type(history).__name__}")
+        raise TypeError("history must be an array of losses, a mapping {term: losses}, a tuner result "
+                        "(history / loss_history / losses) or a saved tuning run (a result or checkpoint file, "
+                        f"or its folder), got {type(history).__name__}")
     weights = _term_weights(history)
     if weights is not None and ends:
         # weighted contributions (they add up to the loss); a term of weight 0 is off and not drawn
@@ -454,11 +519,16 @@ def plot_tuner_history(history, *, ax=None, label=None, log=True, terms=True, **
 
     Parameters
     ----------
-    history : array_like, mapping or tuner result
+    history : array_like, mapping, tuner result or path
         A 1-D array of losses; a mapping ``{name: per-step values}`` (``"loss"`` is the total,
-        drawn first, every other entry a term); or a tuner result
+        drawn first, every other entry a term); a tuner result
         (:class:`cloc_jax.TuneResult`, :class:`cloc_jax.LoopTuneResult`: ``history`` is the
-        total per step). The tuners record the terms at the start and at the tuned design only
+        total per step); or a saved run: a mapping with ``"history"`` (the dict of
+        :func:`cloc_jax.tune_paper_cloc` and the shipped ``tuned_paper_cloc.json``, whose
+        ``objective`` gives the weights; ``result.json`` of ``cloc-jax tune-loop``;
+        ``tuned.json`` of ``cloc-jax tune``), a checkpoint (``{"state": {"history": ...}}``: the
+        total only), or the path of such a file or of the run folder that holds it. The
+        tuners record the terms at the start and at the tuned design only
         (``start_loss_terms``/``loss_terms``, ``start_terms``/``terms``): each term is drawn
         as its two values at step 0 and at the last step, joined by a dotted line; weighted
         (so that they add up to the loss, terms of weight 0 left out) when the result knows
@@ -479,6 +549,14 @@ def plot_tuner_history(history, *, ax=None, label=None, log=True, terms=True, **
     Returns
     -------
     matplotlib.figure.Figure
+
+    Raises
+    ------
+    ValueError
+        An empty history; a path that is not a readable JSON tuning run (or a folder without
+        one); a saved run without ``"history"``.
+    TypeError
+        An object that is none of the accepted inputs.
     """
     total, curves, ends, weighted = _history_parts(history)
     if not terms:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import types
@@ -134,3 +135,37 @@ def test_isolated_run_records_a_dead_child(tmp_path):
     res = benchmarks._run_isolated("no_such_benchmark", True, tmp_path, open(tmp_path / "log.txt", "w"))
     assert "ended without a result (exit status 2" in res["error"]
     assert json.loads((tmp_path / "no_such_benchmark.json").read_text())["error"] == res["error"]
+
+
+def test_tune_sim_smoke(tmp_path, monkeypatch):
+    """The Adam vs Nelder-Mead benchmark of the simulated objective (benchmarks/bench_tune_sim.py),
+    on its stand-in objective: both optimizers minimise the same function of the same parameter
+    vector, the result has the harness's schema, the loss-vs-time curves and the plot."""
+    from benchmarks import bench_tune_sim as B
+    from cloc_jax.paper.design import paper_start
+
+    monkeypatch.setattr(H, "_output_dir", tmp_path)
+    monkeypatch.delenv(B.BUDGET_ENV, raising=False)
+    res = H.validate(B.run(smoke=True, steps=6, n_starts=2, maxfev=40))
+    assert res["name"] == "tune_sim" and res["plots"] == ["tune_sim_smoke.png"]
+    assert (tmp_path / "tune_sim_smoke.png").stat().st_size > 1000
+    acc = res["cases"][0]["accuracy"]
+    def closed(p):
+        return math.log(p["kappa"] / 1.2) ** 2 + math.log(p["omega_d"] / 300.0) ** 2
+
+    # the stand-in loss at the printed start and at each side's answer, by its closed form
+    assert acc["start_loss"] == pytest.approx(closed(paper_start()), rel=1e-12)
+    for side in ("adam", "nelder_mead"):
+        s = res["sides"][side]
+        assert s["loss"] == pytest.approx(closed(s["params"]), rel=1e-10, abs=1e-14), side
+        assert s["loss"] < 0.9 * acc["start_loss"], side
+        assert s["compile_s"] > 0 and s["wall_s"] > 0
+        # only the free parameters moved
+        start = paper_start()
+        assert {k for k in start if abs(s["params"][k] - start[k]) > 1e-9 * abs(start[k])} <= {"kappa", "omega_d"}
+    assert acc["nm_evaluations"] == 40 and acc["adam_steps_done"] == 6
+    nm = [m[2] for m in res["curves"]["nelder_mead"]["marks"]]
+    assert all(b <= a for a, b in zip(nm[:-1], nm[1:]))  # a running best
+    assert nm[-1] == acc["nm_final_loss"]
+    t = acc["nm_time_to_common_s"]
+    assert isinstance(t, float) and 0 < t <= acc["nm_wall_s"]

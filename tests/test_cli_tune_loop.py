@@ -6,6 +6,7 @@ import math
 import re
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -139,11 +140,44 @@ def test_plant_forms_and_paper_structure(tmp_path):
     from cloc_jax.paper.tuning import paper_cloc_builder
 
     plant = cj.tf([WN2], [1.0, TWO_Z_WN, WN2])
-    ref = {k: cj.set_bandwidth(v.replace(plant=plant), float(k))
-           for k, v in paper_cloc_builder()({"zeta": np.float64(3.5)}).items()}
+    ref = paper_cloc_builder(plant=plant)({"zeta": np.float64(3.5)})
     for form, lp in loops.items():
         for k, r in ref.items():
             np.testing.assert_allclose(_L1(lp[k]), _L1(r), rtol=1e-9, err_msg=f"{form} {k}")
+
+
+def test_paper_cloc_builder_on_another_plant():
+    """paper_cloc_builder(plant=...): the paper's plant given explicitly builds the default loops
+    (every leaf to 1e-15); another plant gives the loop that make_loop assembles from the paper's
+    blocks on that plant (built here independently), kp set so that |L_1| = 1 at each bandwidth."""
+    from cloc_jax._lti import first_order, pi_block
+    from cloc_jax.paper.design import CROSSOVER_RAD_S, PAPER, mass_plant, paper_cglp
+    from cloc_jax.paper.tuning import paper_cloc_builder
+
+    p = {"zeta": np.float64(3.5), "kappa": np.float64(1.3), "omega_d": np.float64(400.0)}
+    default, explicit = paper_cloc_builder()(p), paper_cloc_builder(plant=mass_plant())(p)
+    assert paper_cloc_builder(plant=mass_plant()) == paper_cloc_builder(plant=mass_plant())  # shares compiled code
+    assert list(default) == list(explicit) == ["50", "100", "200"]
+    for k in default:
+        la, lb = (jax.tree_util.tree_leaves(x[k]) for x in (default, explicit))
+        assert len(la) == len(lb)
+        for a, b in zip(la, lb):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-15, atol=1e-15)
+    plant = cj.tf([WN2], [1.0, TWO_Z_WN, WN2])
+    other = paper_cloc_builder(plant=plant)(p)
+    c = PAPER["cloc"]
+    direct = cj.make_loop(plant, pre=first_order(400.0, c["t"] * CROSSOVER_RAD_S),
+                          cglp=paper_cglp(zeta=3.5, kappa=1.3), post=pi_block(c["i"] * CROSSOVER_RAD_S))
+    for k, lp in other.items():
+        bw = 2 * np.pi * float(k)
+        assert abs(complex(np.asarray(cj.open_loop_hosidf(lp, np.array([bw]), 1))[0])) == pytest.approx(1.0, abs=1e-9)
+        np.testing.assert_allclose(_L1(lp), _L1(direct.replace(kp=lp.kp)), rtol=1e-12)
+        assert not np.allclose(_L1(lp), _L1(default[k]), rtol=1e-3)
+    assert paper_cloc_builder(plant=plant) != paper_cloc_builder()
+    with pytest.raises(ValueError, match="bandwidths_hz"):
+        paper_cloc_builder((50.0, -1.0))
+    with pytest.raises(TypeError):
+        paper_cloc_builder(plant="1/s^2")
 
 
 def test_pade_is_the_closed_form_delay():

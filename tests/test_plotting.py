@@ -155,3 +155,88 @@ def test_mark_frequency_in_hz():
 def test_bad_input_names_the_problem(call, match):
     with pytest.raises((ValueError, TypeError), match=match):
         call()
+
+
+def _term_lines(ax):
+    """Label prefix -> (x, y) of the drawn term lines (those with a 'name: a → b' label)."""
+    return {ln.get_label().split(":")[0]: (np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float))
+            for ln in ax.get_lines() if "→" in ln.get_label()}
+
+
+def test_tuner_history_of_the_shipped_tuning_run_shows_each_weighted_term_on_a_log_axis(tmp_path):
+    """The shipped tuned CLOC's record (tune_paper_cloc's dict): the total per step, and every
+    term of nonzero weight at the start and at the tuned design, weighted by the objective's
+    weights: the weighted start terms add up to the start loss the tuner computed."""
+    import json
+    from pathlib import Path
+
+    from cloc_jax.paper.tuned import BUILTIN_TUNED
+
+    d = json.loads(Path(BUILTIN_TUNED).read_text())
+    w = {t["name"]: t["weight"] for t in d["objective"]}
+    assert sum(w[k] * d["start_terms"][k] for k in w) == pytest.approx(d["start_loss"], rel=1e-9)
+    for source in (d, BUILTIN_TUNED):  # the mapping, and the file's path
+        fig = Figure()
+        ax = fig.subplots()
+        plotting.plot_tuner_history(source, ax=ax)
+        assert ax.get_yscale() == "log"
+        np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), d["history"])
+        lines = _term_lines(ax)
+        assert set(lines) == {k for k in w if w[k] > 0}
+        last = len(d["history"]) - 1
+        for k, (x, y) in lines.items():
+            ends = [(0, w[k] * d["start_terms"][k]), (last, w[k] * d["terms"][k])]
+            kept = [(a, b) for a, b in ends if b > 0]  # values <= 0 cannot sit on a log axis
+            np.testing.assert_allclose(x, [a for a, _ in kept])
+            np.testing.assert_allclose(y, [b for _, b in kept], rtol=1e-12)
+        assert "weighted" in ax.get_ylabel()
+
+
+def test_tuner_history_of_cli_files_and_checkpoints(tmp_path):
+    import json
+
+    hist = [4.0, 2.0, 1.5, 1.0]
+    res = {"history": hist, "loss": 1.0, "start_loss": 4.0,
+           "terms": {"phase_margin": {"type": "PhaseMarginTerm", "weight": 0.5, "start": 6.0, "end": 1.0},
+                     "off": {"type": "StepTerm", "weight": 0.0, "start": 3.0, "end": 3.0},
+                     "step": {"type": "StepTerm", "weight": 2.0, "start": 0.5, "end": 0.25}}}
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "result.json").write_text(json.dumps(res))  # cloc-jax tune-loop's result file
+    fig = Figure()
+    ax = fig.subplots()
+    plotting.plot_tuner_history(run, ax=ax)  # the run folder
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), hist)
+    lines = _term_lines(ax)
+    assert set(lines) == {"phase_margin", "step"}  # weight 0: off, not drawn
+    np.testing.assert_allclose(lines["phase_margin"][1], [3.0, 0.5])
+    np.testing.assert_allclose(lines["step"][1], [1.0, 0.5])
+    np.testing.assert_allclose(lines["step"][0], [0, 3])
+    # a checkpoint holds the total per step only
+    ck = tmp_path / "checkpoint.json"
+    ck.write_text(json.dumps({"version": 1, "config": {}, "state": {"history": hist, "step": 4}}))
+    fig2 = Figure()
+    ax2 = fig2.subplots()
+    plotting.plot_tuner_history(str(ck), ax=ax2)
+    assert len(ax2.get_lines()) == 1 and ax2.get_yscale() == "log"
+    np.testing.assert_allclose(ax2.get_lines()[0].get_ydata(), hist)
+    (tmp_path / "empty_run").mkdir()
+    with pytest.raises(ValueError, match="holds no result.json"):
+        plotting.plot_tuner_history(tmp_path / "empty_run")
+    with pytest.raises(ValueError, match="cannot read"):
+        plotting.plot_tuner_history(tmp_path / "missing.json")
+
+
+def test_tuner_history_of_a_loop_tune_result():
+    """A LoopTuneResult carries no weights: its terms are drawn unweighted, at the start and the end."""
+    r = cloc_jax.LoopTuneResult(params={"kp": 1.0}, start={"kp": 2.0}, loss=0.5, start_loss=3.0,
+                                terms={"a": 0.25, "b": 0.1}, start_terms={"a": 1.0, "b": 2.0},
+                                history=(3.0, 1.0, 0.5), steps=3, status="max_steps", free=("kp",))
+    fig = Figure()
+    ax = fig.subplots()
+    plotting.plot_tuner_history(r, ax=ax)
+    assert ax.get_yscale() == "log" and "unweighted" in ax.get_ylabel()
+    lines = _term_lines(ax)
+    np.testing.assert_allclose(lines["a"][1], [1.0, 0.25])
+    np.testing.assert_allclose(lines["b"][1], [2.0, 0.1])
+    np.testing.assert_allclose(lines["b"][0], [0, 2])

@@ -78,6 +78,30 @@ def test_builtin_tuned_cloc_is_the_loop_tuners_and_is_current(run):
     assert cg["loss"] < cg["loss_start"] and set(cg["metrics"]) >= {"slope_ratio", "gain_spread_db"}
 
 
+def test_tuned_figure_shows_the_builtin_tuning_history(run):
+    """Figure `tuned` has a panel of the shipped tuned CLOC's tuning history: the file's per-step
+    loss on a log axis and each weighted term at the start and at the tuned design; the report
+    says where the history comes from."""
+    out, rep = run
+    with open(R.BUILTIN_TUNED) as fh:
+        d = json.load(fh)
+    fig = rep["_figures"]["tuned"]
+    (ax,) = [a for a in fig.axes if a.get_title().startswith("Tuning history")]
+    assert ax.get_yscale() == "log" and "tune_paper_cloc" in ax.get_title()
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), d["history"])
+    w = {t["name"]: t["weight"] for t in d["objective"]}
+    drawn = {ln.get_label().split(":")[0]: np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()
+             if "→" in ln.get_label() and not ln.get_label().startswith("loss")}
+    assert set(drawn) == {k for k in w if w[k] > 0}
+    for k, y in drawn.items():
+        want = [v for v in (w[k] * d["start_terms"][k], w[k] * d["terms"][k]) if v > 0]
+        np.testing.assert_allclose(y, want, rtol=1e-12)
+    h = rep["tuned"]["history"]
+    assert h["steps"] == len(d["history"]) and h["last"] == d["history"][-1]
+    md = (out / "report.md").read_text()
+    assert "Tuning history (figure `tuned`" in md and d["command"] in md
+
+
 def test_time_domain_numbers_agree_with_library(run):
     _, rep = run
     s = R.Settings.quick_settings()

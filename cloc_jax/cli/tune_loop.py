@@ -267,12 +267,12 @@ class ConfigBuilder:
         """The loop at kp = 1 (or the parameter kp), before any bandwidth is set."""
         from .. import cglp, make_loop, series, shaping_filter
         from .._lti import first_order, pi_block
-        from ..paper.design import paper_cloc
+        from ..paper.tuning import paper_cloc_builder
 
         plant = build_plant(self.plant)
         if self.structure == "paper_cloc":
             q = {k: v for k, v in p.items() if k in _PAPER_PARAMS}
-            lp = paper_cloc(None, M=self.M, N=self.N, **q).replace(plant=plant)
+            lp = paper_cloc_builder(None, M=self.M, N=self.N, plant=plant)(q)  # kp = 1: bandwidths set below
         else:
             def blocks(names):
                 if not names:

@@ -28,14 +28,18 @@ pole) and the grid + Newton :func:`cloc_jax.phase_margin`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
 from collections.abc import Callable, Mapping
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._bandwidth import set_bandwidth
+from .._lti import named_lti
 from .._margins import phase_margin
 from .._tune_loop import tune_loop
 from .._tune_params import Param
@@ -43,24 +47,98 @@ from .._validate import check_int, check_positive, check_range
 from .design import BANDWIDTHS_HZ, PAPER, paper_cloc, paper_example, paper_start
 from .objectives import df_sensitivity, paper_df_objective, paper_objective, pid_sensitivity, printed_tracking_ratios
 
-__all__ = ["DEFAULT_FREE_DF", "DEFAULT_FREE_LOOP", "measure_paper_loops", "paper_cloc_builder", "tune_paper_cloc"]
+__all__ = ["DEFAULT_FREE_DF", "DEFAULT_FREE_LOOP", "measure_paper_loops", "paper_cloc_builder", "paper_tuning_problem",
+           "tune_paper_cloc"]
 
 DEFAULT_FREE_LOOP = ("zeta", "eta", "gamma", "omega_r", "kappa", "omega_d", "omega_t", "omega_i")
 DEFAULT_FREE_DF = ("gamma", "kappa", "omega_d", "omega_t", "omega_i")
 
 
-def paper_cloc_builder(bandwidths_hz=BANDWIDTHS_HZ, M: int = PAPER["M"], N: int = PAPER["N"]) -> Callable:
-    """``p -> {"50": Loop, "100": Loop, "200": Loop}``: :func:`cloc_jax.paper_cloc` with the
-    parameters ``p`` (any of ``zeta, eta, gamma, omega_r, kappa, omega_f, omega_l, omega_d,
-    omega_t, omega_i``; rad/s), kp set for each bandwidth by :func:`cloc_jax.set_bandwidth`.
-    Pure jnp in ``p``."""
-    bws = tuple(float(b) for b in bandwidths_hz)
+def paper_cloc_builder(bandwidths_hz=BANDWIDTHS_HZ, M: int = PAPER["M"], N: int = PAPER["N"], *,
+                       plant=None) -> Callable:
+    """The paper's CLOC structure as a loop builder ``p -> {"50": Loop, "100": Loop, "200": Loop}``.
 
-    def build(p):
-        loop = paper_cloc(None, M=M, N=N, **p)  # built once, kp scaled per bandwidth
-        return {f"{b:g}": set_bandwidth(loop, b) for b in bws}
+    :func:`cloc_jax.paper_cloc` with the parameters ``p`` (any of ``zeta, eta, gamma, omega_r,
+    kappa, omega_f, omega_l, omega_d, omega_t, omega_i``; rad/s; the others printed), on
+    ``plant`` (default the paper's ``1/s^2``), kp set for each bandwidth by
+    :func:`cloc_jax.set_bandwidth`. Pure jnp in ``p``; two builders of the same settings and plant
+    compare equal, so repeated tuning runs share their compiled programs.
 
-    return build
+    Parameters
+    ----------
+    bandwidths_hz : sequence of float or None
+        Crossovers in Hz (each > 0), one loop per bandwidth keyed ``f"{bw:g}"``; default 50, 100
+        and 200. ``None``: the builder returns the single loop at kp = 1.
+    M, N : int
+        Numbers of zeros / poles of the shaping filter (static), >= 1; default 8.
+    plant : LTI or anything :func:`cloc_jax.as_lti` accepts, optional
+        The plant (SISO, continuous; python-control systems included); default None: the
+        paper's :func:`~cloc_jax.paper.design.mass_plant`. An input delay is kept (the
+        frequency-domain terms model it; the simulated terms refuse it).
+
+    Returns
+    -------
+    callable
+        ``builder(p) -> dict[str, Loop]`` (or a ``Loop`` when ``bandwidths_hz`` is None).
+
+    Raises
+    ------
+    ValueError
+        A bandwidth that is not > 0, an empty list of bandwidths, ``M`` or ``N`` < 1.
+    TypeError
+        A plant that is not a SISO system, a non-integer ``M`` or ``N``.
+
+    Examples
+    --------
+    >>> import jax; jax.config.update("jax_enable_x64", True)
+    >>> import cloc_jax
+    >>> from cloc_jax.paper.tuning import paper_cloc_builder
+    >>> build = paper_cloc_builder(plant=cloc_jax.tf([1.0], [1.0, 10.0, 0.0]))
+    >>> sorted(build({"zeta": 3.5}), key=float)
+    ['50', '100', '200']
+    """
+    M = check_int("M", M, minimum=1)
+    N = check_int("N", N, minimum=1)
+    if bandwidths_hz is None:
+        bws = None
+    else:
+        bws = tuple(float(b) for b in bandwidths_hz)
+        check_positive("bandwidths_hz", np.asarray(bws))
+        if not bws:
+            raise ValueError("bandwidths_hz must name at least one bandwidth (or be None)")
+    return _PaperCLOCBuilder(bws, M, N, None if plant is None else named_lti("plant", plant))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _PaperCLOCBuilder:
+    """:func:`paper_cloc_builder`'s builder; equal (and hashed) by value, the plant by its matrices."""
+
+    bandwidths: tuple | None
+    M: int
+    N: int
+    plant: object = None
+
+    def _key(self):
+        pl = None
+        if self.plant is not None:
+            pl = tuple((np.asarray(a).shape, np.asarray(a, np.float64).tobytes())
+                       for a in jax.tree_util.tree_leaves(self.plant))
+            pl = (jax.tree_util.tree_structure(self.plant), pl)
+        return (self.bandwidths, self.M, self.N, pl)
+
+    def __eq__(self, other):
+        return isinstance(other, _PaperCLOCBuilder) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def __call__(self, p):
+        loop = paper_cloc(None, M=self.M, N=self.N, **p)  # built once, kp scaled per bandwidth
+        if self.plant is not None:
+            loop = loop.replace(plant=self.plant)
+        if self.bandwidths is None:
+            return loop
+        return {f"{b:g}": set_bandwidth(loop, b) for b in self.bandwidths}
 
 
 def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz=(1.0,), step_ms_at_100hz=30.0,
@@ -101,6 +179,101 @@ def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz
             tracking=trk, warnings=sorted({str(c.message)[:200] for c in caught}),
         )
     return out
+
+
+def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learning_rate: float | None = None,
+                         free=None, kappa=None, weights=None, pm_target_deg=None,
+                         trust_factor: float | None = math.exp(1.2), relative: bool = True,
+                         objective_kw: Mapping | None = None, bandwidths_hz=BANDWIDTHS_HZ,
+                         measure_printed: bool = False) -> dict:
+    """What :func:`tune_paper_cloc` minimises, without running it (benchmarks, custom optimisers).
+
+    Parameters
+    ----------
+    stage : str
+        ``"df"`` (default) or ``"simulated"``, as :func:`tune_paper_cloc`.
+    steps, learning_rate, free, kappa, weights, pm_target_deg, trust_factor, relative, objective_kw
+        As :func:`tune_paper_cloc` (same defaults and ranges).
+    bandwidths_hz : sequence of float
+        The loops of the simulated stage, Hz; default 50, 100, 200. It must contain 100 (the
+        phase-margin term's loop); one bandwidth makes a cheaper objective of the same terms.
+        The DF stage needs the default three (its phase-margin floors).
+    measure_printed : bool
+        Also measure the printed loops (:func:`measure_paper_loops`, minutes); default False.
+
+    Returns
+    -------
+    dict
+        ``builder`` (:func:`paper_cloc_builder`), ``objective`` (a :class:`cloc_jax.LoopObjective`),
+        ``specs`` (name -> :class:`cloc_jax.Param`, every parameter), ``fixed`` (the held names),
+        ``steps``, ``learning_rate``, ``tune_kw`` (the stage's defaults of ``chunk``, ``n_starts``,
+        ``spread``), ``track_fraction``, ``printed_loops``, ``out`` (``reference_df`` in the DF
+        stage, ``wall_measure_printed_s``) and ``measured`` (``{"printed": ...}`` with
+        ``measure_printed``). ``cloc_jax.loop_objective_function(builder, objective, specs,
+        steps=steps)`` is then the function of the tuner's unconstrained coordinates.
+
+    Raises
+    ------
+    ValueError
+        As :func:`tune_paper_cloc`; ``bandwidths_hz`` without 100 Hz, or not the default three in
+        the DF stage.
+    """
+    if stage not in ("df", "simulated"):
+        raise ValueError(f"stage must be 'df' or 'simulated', got {stage!r}")
+    steps = (2000 if stage == "df" else 60) if steps is None else steps
+    learning_rate = (0.05 if stage == "df" else 0.02) if learning_rate is None else learning_rate
+    free = (DEFAULT_FREE_DF if stage == "df" else DEFAULT_FREE_LOOP) if free is None else tuple(free)
+    if trust_factor is not None:
+        check_range("trust_factor", trust_factor, 1.0, float("inf"), lo_open=True, hi_open=True)
+    steps = check_int("steps", steps, minimum=1)  # checked here: measuring the printed loops takes minutes
+    check_positive("learning_rate", learning_rate)
+    bws = tuple(float(b) for b in bandwidths_hz)
+    if 100.0 not in bws:
+        raise ValueError(f"bandwidths_hz must contain 100 (the phase-margin term's loop), got {list(bws)}")
+    if stage == "df" and bws != tuple(BANDWIDTHS_HZ):
+        raise ValueError(f"the DF stage needs bandwidths_hz={BANDWIDTHS_HZ} (its phase-margin floors), got {list(bws)}")
+    start = paper_start(kappa)
+    qmax = 1e7 ** (1 / 7)  # every corner of Q below 1e6 omega_h (as tune_cglp's max_corner)
+    specs = {"gamma": Param(start["gamma"], -1.0, 1.0)}
+    for n in ("zeta", "eta"):
+        lo, hi = (1.0, qmax) if trust_factor is None else (max(1.0, start[n] / trust_factor),
+                                                          min(qmax, start[n] * trust_factor))
+        specs[n] = Param(start[n], lo, hi)
+    for n in ("omega_r", "kappa", "omega_f", "omega_l", "omega_d", "omega_t", "omega_i"):
+        specs[n] = Param(start[n], 0.0, None) if trust_factor is None else \
+            Param(start[n], start[n] / trust_factor, start[n] * trust_factor)
+    specs = {n: specs[n] for n in start}
+    unknown = [n for n in free if n not in specs]
+    if unknown:
+        raise ValueError(f"free: unknown parameter(s) {unknown}; allowed {list(specs)}")
+    fixed = tuple(n for n in specs if n not in free)
+    builder = paper_cloc_builder(bws)
+    okw = dict(objective_kw or {})
+    out, measured, tune_kw = {}, {}, {}
+    frac = okw.get("track_fraction", 0.05)
+    printed_loops = builder({k: jnp.asarray(v) for k, v in start.items()})
+    if measure_printed:  # (the simulated stage's references are computed by its own objective's runs)
+        t1 = time.perf_counter()
+        measured["printed"] = measure_paper_loops(printed_loops, track_fractions=(frac, 2 * frac))
+        out["wall_measure_printed_s"] = time.perf_counter() - t1
+    if stage == "df":
+        fr = tuple(okw.pop("track_fractions", (frac,)))
+        okw.pop("track_fraction", None)
+        ref = df_sensitivity(printed_loops, fr)
+        out["reference_df"] = {k: list(v) for k, v in ref.items()}
+        obj = paper_df_objective(reference=ref, track_fractions=fr, weights=weights, pm_target_deg=pm_target_deg,
+                                 **okw)
+        tune_kw.update(chunk=100, n_starts=8)
+    else:
+        okw.setdefault("bandwidths_hz", bws)
+        if relative:
+            okw.setdefault("reference", printed_tracking_ratios(printed_loops, **{
+                k: okw[k] for k in ("track_hz", "track_fractions", "n_steps", "track_periods") if k in okw}))
+            okw.setdefault("peak_reference", pid_sensitivity(okw.get("peak_fractions", (0.8, 1.0, 1.25)), bws))
+        obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
+        tune_kw.update(chunk=10, n_starts=4, spread=0.15)
+    return dict(builder=builder, objective=obj, specs=specs, fixed=fixed, steps=steps, learning_rate=learning_rate,
+                tune_kw=tune_kw, track_fraction=frac, printed_loops=printed_loops, out=out, measured=measured)
 
 
 def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rate: float | None = None, free=None,
@@ -178,7 +351,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     dict
         JSON-able: ``stage``, ``trust_factor``; the :class:`cloc_jax.LoopTuneResult` fields
         ``params``, ``start``, ``loss``, ``start_loss``, ``terms``, ``start_terms``,
-        ``history``, ``steps``, ``status``, ``free``; ``bounds`` (free name -> ``[lower,
+        ``history``, ``steps``, ``status``, ``free``; ``anneal`` (the :class:`cloc_jax.Anneal`
+        schedule's fields, or None); ``bounds`` (free name -> ``[lower,
         upper]``), ``objective`` (each term's name, weight and settings), ``M``, ``N``;
         ``reference_df`` (DF stage: the printed CLOC's ``|S_1|`` per loop); wall times in s
         (``wall_tune_s``, ``wall_s``, and with ``measure`` ``wall_measure_s``,
@@ -193,59 +367,17 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     cloc_jax.LoopTuneInterrupted
         On Ctrl-C during the tuning (from :func:`cloc_jax.tune_loop`).
     """
-    if stage not in ("df", "simulated"):
-        raise ValueError(f"stage must be 'df' or 'simulated', got {stage!r}")
-    steps = (2000 if stage == "df" else 60) if steps is None else steps
-    learning_rate = (0.05 if stage == "df" else 0.02) if learning_rate is None else learning_rate
-    free = (DEFAULT_FREE_DF if stage == "df" else DEFAULT_FREE_LOOP) if free is None else tuple(free)
-    if trust_factor is not None:
-        check_range("trust_factor", trust_factor, 1.0, float("inf"), lo_open=True, hi_open=True)
-    steps = check_int("steps", steps, minimum=1)  # checked here: measuring the printed loops takes minutes
-    check_positive("learning_rate", learning_rate)
     t0 = time.perf_counter()
-    start = paper_start(kappa)
-    qmax = 1e7 ** (1 / 7)  # every corner of Q below 1e6 omega_h (as tune_cglp's max_corner)
-    specs = {"gamma": Param(start["gamma"], -1.0, 1.0)}
-    for n in ("zeta", "eta"):
-        lo, hi = (1.0, qmax) if trust_factor is None else (max(1.0, start[n] / trust_factor),
-                                                          min(qmax, start[n] * trust_factor))
-        specs[n] = Param(start[n], lo, hi)
-    for n in ("omega_r", "kappa", "omega_f", "omega_l", "omega_d", "omega_t", "omega_i"):
-        specs[n] = Param(start[n], 0.0, None) if trust_factor is None else \
-            Param(start[n], start[n] / trust_factor, start[n] * trust_factor)
-    specs = {n: specs[n] for n in start}
-    unknown = [n for n in free if n not in specs]
-    if unknown:
-        raise ValueError(f"free: unknown parameter(s) {unknown}; allowed {list(specs)}")
-    fixed = tuple(n for n in specs if n not in free)
-    builder = paper_cloc_builder()
-    okw = dict(objective_kw or {})
-    out = {"stage": stage, "trust_factor": trust_factor}
-    measured = {}
-    frac = okw.get("track_fraction", 0.05)
-    printed_loops = builder({k: jnp.asarray(v) for k, v in start.items()})
-    if measure:  # (the simulated stage's references are computed by its own objective's runs)
-        t1 = time.perf_counter()
-        measured["printed"] = measure_paper_loops(printed_loops, track_fractions=(frac, 2 * frac))
-        out["wall_measure_printed_s"] = time.perf_counter() - t1
-    if stage == "df":
-        fr = tuple(okw.pop("track_fractions", (frac,)))
-        okw.pop("track_fraction", None)
-        ref = df_sensitivity(printed_loops, fr)
-        out["reference_df"] = {k: list(v) for k, v in ref.items()}
-        obj = paper_df_objective(reference=ref, track_fractions=fr, weights=weights, pm_target_deg=pm_target_deg,
-                                 **okw)
-        tune_kw.setdefault("chunk", 100)
-        tune_kw.setdefault("n_starts", 8)
-    else:
-        if relative:
-            okw.setdefault("reference", printed_tracking_ratios(printed_loops, **{
-                k: okw[k] for k in ("track_hz", "track_fractions", "n_steps", "track_periods") if k in okw}))
-            okw.setdefault("peak_reference", pid_sensitivity(okw.get("peak_fractions", (0.8, 1.0, 1.25))))
-        obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
-        tune_kw.setdefault("chunk", 10)
-        tune_kw.setdefault("n_starts", 4)
-        tune_kw.setdefault("spread", 0.15)
+    prob = paper_tuning_problem(stage, steps=steps, learning_rate=learning_rate, free=free, kappa=kappa,
+                                weights=weights, pm_target_deg=pm_target_deg, trust_factor=trust_factor,
+                                relative=relative, objective_kw=objective_kw, measure_printed=measure)
+    builder, obj, specs, fixed = prob["builder"], prob["objective"], prob["specs"], prob["fixed"]
+    steps, learning_rate = prob["steps"], prob["learning_rate"]
+    for k, v in prob["tune_kw"].items():
+        tune_kw.setdefault(k, v)
+    out = {"stage": stage, "trust_factor": trust_factor, **prob["out"]}
+    measured = dict(prob["measured"])
+    frac = prob["track_fraction"]
     t2 = time.perf_counter()
     r = tune_loop(builder, obj, specs, fixed=fixed, steps=steps, learning_rate=learning_rate, callback=callback,
                   **tune_kw)
@@ -253,6 +385,7 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
                start_terms=r.start_terms, history=list(r.history), steps=r.steps, status=r.status, free=list(r.free),
                bounds={n: [specs[n].lower, specs[n].upper] for n in r.free},
                objective=[dict(name=t.name, weight=t.weight, **_term_settings(t)) for t in obj.terms],
+               anneal=None if obj.anneal is None else dataclasses.asdict(obj.anneal),
                wall_tune_s=time.perf_counter() - t2, M=PAPER["M"], N=PAPER["N"])
     if measure:
         t3 = time.perf_counter()

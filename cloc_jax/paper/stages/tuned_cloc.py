@@ -59,9 +59,50 @@ def stage_tuned(ctx: Context) -> dict:
             source = f"built in ({os.path.basename(BUILTIN_TUNED)}, written by `{source}`)"
     ctx.variants["tuned"] = Variant("tuned", "CLOC, tuned", functools.partial(_tuned_loop, params=params), params,
                                     "C2", "-.")
+    history = None
     if hist is not None and len(hist):
-        ctx.private["tuned_history"] = np.asarray(hist, float)
-    return dict(params=params, printed=printed, source=source, tuner_record=extra, cglp_tuner=cg)
+        if choice == "cglp":
+            record, tuner = {"history": list(np.asarray(hist, float))}, "cloc_jax.tune_cglp"
+        else:
+            record = {k: d[k] for k in ("history", "terms", "start_terms", "loss_terms", "start_loss_terms",
+                                        "objective", "weights", "config", "stage", "anneal", "steps", "loss",
+                                        "start_loss", "command") if k in d}
+            tuner = f"cloc_jax.tune_paper_cloc(stage={d['stage']!r})" if "stage" in d else "the tuner that wrote it"
+        ctx.private["tuned_history"] = (record, tuner)
+        history = _history_summary(record, tuner, choice)
+    return dict(params=params, printed=printed, source=source, tuner_record=extra, cglp_tuner=cg, history=history)
+
+
+def _cold_from(record) -> int | None:
+    """First step of an annealed run's cold part (where the loss is that of the final temperature)."""
+    from ..._tune_objective import Anneal
+
+    steps = record.get("steps") or len(record["history"])
+    a = record.get("anneal")
+    if isinstance(a, dict):
+        return Anneal(**a).best_from(int(steps))
+    if record.get("stage") == "simulated":  # written before the schedule was recorded: the stage's default
+        return Anneal(1.0, 1e-3, 0.6).best_from(int(steps))
+    return None
+
+
+def _history_summary(record, tuner, choice) -> dict:
+    """What the report says about the tuned design's tuning history."""
+    h = np.asarray(record["history"], float)
+    where = f"the `history` of {os.path.basename(os.fspath(choice))}" if choice != "cglp" else "this run's tune_cglp"
+    if record.get("command"):
+        where += f" (written by `{record['command']}`)"
+    out = dict(tuner=tuner, steps=int(h.size), first=float(h[0]), last=float(h[-1]), best=float(np.nanmin(h)),
+               source=where, cold_from=_cold_from(record), anneal_recorded=isinstance(record.get("anneal"), dict))
+    if out["cold_from"] is not None:
+        out["t_end"] = float(record["anneal"]["t_end"]) if out["anneal_recorded"] else 1e-3
+    weights = {t["name"]: float(t["weight"]) for t in record.get("objective") or () if isinstance(t, dict)}
+    st, en = record.get("start_terms"), record.get("terms")
+    if isinstance(st, dict) and isinstance(en, dict) and weights:
+        out["terms"] = {k: dict(weight=weights[k], start=float(st[k]), end=float(en[k])) for k in en
+                        if k in st and k in weights}
+        out["start_loss"], out["loss"] = record.get("start_loss"), record.get("loss")
+    return out
 
 
 def _tuned_loop(bw, params):
@@ -91,10 +132,25 @@ def stage_tuned_figure(ctx: Context) -> dict:
     axs[0, 0].legend(fontsize=7)
     axs[1, 0].legend(fontsize=7)
     hist = ctx.private.get("tuned_history")
-    if hist is not None and np.size(hist):
-        plot_tuner_history(hist, ax=axs[0, 1], label="best loss over the starts", color="C2")
-        axs[0, 1].legend(fontsize=7)
-        axs[0, 1].set_title("Tuner history (cloc_jax.tune_cglp)", fontsize=9)
+    if hist is not None:
+        record, tuner = hist
+        ax = axs[0, 1]
+        plot_tuner_history(record, ax=ax, label="loss: best over the starts, per step")
+        cold = _cold_from(record)
+        a = record.get("anneal")
+        t_end = a.get("t_end") if isinstance(a, dict) else (1e-3 if cold is not None else None)
+        at = "" if t_end is None else f" at T = {t_end:g}"
+        if record.get("start_loss") is not None and record.get("loss") is not None:
+            n = len(record["history"]) - 1
+            ax.plot([0, n], [record["start_loss"], record["loss"]], "k*", ms=8,
+                    label=f"loss{at} (sum of the terms): {record['start_loss']:.3g} → {record['loss']:.3g}")
+        if cold is not None and cold > 0:
+            ax.axvspan(0, cold, color="0.93", zorder=0,
+                       label=f"steps < {cold}: smoothed reset annealed to T = {t_end:g}")
+        if "terms" in record:
+            ax.set_ylabel(f"loss; weighted terms at start → tuned{at}", fontsize=8)
+        ax.legend(fontsize=6, loc="upper right")
+        ax.set_title(f"Tuning history of the tuned CLOC ({tuner})", fontsize=9)
     st = ctx.results.get("step") or {}
     mg = ctx.results.get("margins") or {}
     names = [n for n in ("pid", "cloc", "cloc_k1", "tuned") if n in st]
@@ -127,6 +183,7 @@ def tuned_section(report: dict) -> list:
         for k, val in tu["params"].items():
             L.append(f"| {k} | {fmt(get(tu, 'printed', k), 4)} | {fmt(val, 4)} |")
         L.append("")
+        L += _history_lines(tu.get("history"))
         cg = tu.get("cglp_tuner")
         if isinstance(cg, dict) and cg.get("metrics"):
             L.append("The CgLp tuner on the example's own target, s^(0.3j) on [omega_l, omega_h] "
@@ -137,6 +194,31 @@ def tuned_section(report: dict) -> list:
                 L.append(f"| {lab} | {fmt(m.get('slope_ratio'), 3)} | {fmt(m.get('phase_residual_deg'), 2)} | "
                          f"{fmt(m.get('gain_spread_db'), 2)} |")
             L.append("")
+    return L
+
+
+def _history_lines(h) -> list:
+    if not isinstance(h, dict):
+        return ["The tuned design's file holds no tuning history (figure `tuned` leaves the panel empty).\n"]
+    text = (f"Tuning history (figure `tuned`, top right, log scale): {h['steps']} steps of {escape(h['tuner'])}, "
+            f"from {escape(h['source'])}; best loss over the starts {fmt(h['first'], 4)} at step 0 -> "
+            f"{fmt(h['last'], 4)} at the last step.")
+    if h.get("cold_from") is not None:
+        how = "as recorded" if h.get("anneal_recorded") else "the stage's default schedule; the file does not record it"
+        text += (f" Before step {h['cold_from']} the reset is smoothed at a temperature annealed to "
+                 f"{h.get('t_end', 1e-3):g} ({how}): "
+                 "those losses are not comparable with the later ones nor with the start loss below, which is "
+                 "evaluated at the final temperature.")
+    L = [text + "\n"]
+    if h.get("terms"):
+        L.append(f"Loss terms (weighted, at the final temperature): loss {fmt(h.get('start_loss'), 4)} at the "
+                 f"printed start -> {fmt(h.get('loss'), 4)} tuned.\n")
+        L.append("| term | weight | start | tuned |")
+        L.append("|---|---|---|---|")
+        for k, t in h["terms"].items():
+            L.append(f"| {escape(k)} | {fmt(t['weight'], 3)} | {fmt(t['weight'] * t['start'], 3)} | "
+                     f"{fmt(t['weight'] * t['end'], 3)} |")
+        L.append("")
     return L
 
 
