@@ -41,6 +41,7 @@ from ._sim_system import Layout, System
 __all__ = ["SimArrays", "run"]
 
 _SLOPE_DELTA = 1e-2  # half-width (in steps) of the secant slope of rl at a reset
+_MAX_BLOCKS = 8  # blocks of firing members in a reset pass before one pass over the whole batch
 _REFINE_ITERS = 4  # Newton steps on the exact flow before the final (differentiable) one
 _RECROSS_RATIO = 1e-3  # a re-crossing right after a jump counts when the second jump would be this large
 
@@ -287,32 +288,55 @@ def _reset_pass(fire, z, z_end, bracket, since, dwell, c: _Consts, *, K, kind, s
     """``(z_new, frac, jump_ratio, fired, weight)`` for the batch: the reset of the firing members only.
 
     The firing members are compacted into blocks of ``slots`` (gathered, reset, scattered back);
-    a ``fori_loop`` over the blocks runs only those that hold a firing member (a ``lax.cond`` on an
-    unbatched count). One copy of the reset code, whatever the number of firing members."""
+    up to ``_MAX_BLOCKS`` blocks run one after the other, each only while firing members are left
+    (a ``lax.cond`` on an unbatched count). More firing members than those blocks hold (e.g. the
+    nearby starts of a tuner, crossing together) take one pass over the whole batch instead.
+    Reverse mode stays linear in the batch: the candidates' operands are gathered (and their
+    results scattered back) once for all blocks; a gather per block would transpose to a
+    batch-sized scatter of cotangents per block, ``B^2`` over ``B / slots`` blocks."""
     B = z.shape[0]
     size = min(slots, B)
-    n_blocks = -(-B // size)
+    n_blocks = min(-(-B // size), _MAX_BLOCKS)
     n_fire = jnp.sum(fire.astype(jnp.int32))
     # unbatched under a named vmap: the decisions are taken once for all its members
     n_all = jax.lax.psum(n_fire, axis_name) if axis_name is not None else n_fire
     count = jax.lax.pmax(n_fire, axis_name) if axis_name is not None else n_fire
     one = jax.checkpoint(jax.vmap(_reset_fn(K, kind)))
-    ops = (z, z_end, bracket, since, c.packed, c.kd, c.dt, c.temperature, dwell, c.table)
-    order = jnp.nonzero(fire, size=n_blocks * size, fill_value=B)[0]  # the firing members first
+    ops = (z, z_end, bracket, since, c.packed, c.kd, c.dt, c.temperature, dwell)
+    m = n_blocks * size
+    order = jnp.nonzero(fire, size=m, fill_value=B)[0]  # the firing members first
+    valid = order < B
     none = (z_end, jnp.ones(B), jnp.zeros(B), jnp.zeros(B, bool), jnp.zeros(B))
 
-    def block(j, acc):
-        def run(acc):
-            idx = jax.lax.dynamic_slice(order, (j * size,), (size,))
-            valid = idx < B
-            out = one(*jax.tree_util.tree_map(lambda a: a[jnp.where(valid, idx, 0)], ops))
-            put = jnp.where(valid, idx, B)  # out-of-range rows are dropped
-            return tuple(a.at[put].set(o, mode="drop") for a, o in zip(acc, out))
+    def blocks(acc):
+        # one gather of the (differentiable) operands of the m candidate members and one scatter
+        # back: in reverse mode each transposes to one batch-sized scatter (gather), not one per block
+        g = jax.tree_util.tree_map(lambda a: a[jnp.where(valid, order, 0)], ops)
+        res = jax.tree_util.tree_map(lambda a: a[jnp.where(valid, order, 0)], acc)
 
-        return jax.lax.cond(j * size < count, run, lambda acc: acc, acc)
+        def block(j, res):
+            def run(res):
+                sl = lambda a: jax.lax.dynamic_slice_in_dim(a, j * size, size)  # noqa: E731
+                idx = sl(order)
+                tab = c.table[jnp.where(idx < B, idx, 0)]  # no derivative: its gather transposes to nothing
+                out = one(*jax.tree_util.tree_map(sl, g), tab)
+                return tuple(jax.lax.dynamic_update_slice_in_dim(r, o, j * size, 0) for r, o in zip(res, out))
 
-    def passes(acc):
-        return block(0, acc) if n_blocks == 1 else jax.lax.fori_loop(0, n_blocks, block, acc)
+            return jax.lax.cond(j * size < count, run, lambda r: r, res)
+
+        res = block(0, res) if n_blocks == 1 else jax.lax.fori_loop(0, n_blocks, block, res)
+        put = jnp.where(valid, order, B)  # out-of-range rows are dropped
+        return tuple(a.at[put].set(r, mode="drop") for a, r in zip(acc, res))
+
+    def whole(acc):
+        out = one(*ops, c.table)
+        return tuple(jnp.where(fire.reshape((B,) + (1,) * (o.ndim - 1)), o, a) for a, o in zip(acc, out))
+
+    if n_blocks * size >= B:
+        passes = blocks
+    else:
+        def passes(acc):
+            return jax.lax.cond(count > n_blocks * size, whole, blocks, acc)
 
     return jax.lax.cond(n_all > 0, passes, lambda acc: acc, none)
 
