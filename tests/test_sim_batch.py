@@ -7,6 +7,8 @@ as many blocks as needed. The cases below exercise one block, a full block and s
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +18,12 @@ from compile_counter import backend_compiles
 import cloc_jax as cj
 
 N_BITS = 24
+
+# The judge of every batch member: its own single run, simulate_arrays under one jit (dt, x0 and
+# n_active traced, as the batch traces them). Called eagerly with a Python-float dt it retraces and
+# compiles its scan anew for every member (~6 s each); under jit each call signature compiles once.
+# The loop is traced too, so its plant delay must be given: delay=0.0, the paper plant's (none).
+_single = functools.partial(jax.jit(cj.simulate_arrays, static_argnames=("n_steps", "n_bits", "delay")), delay=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +48,7 @@ def test_batch_of_frequencies_each_with_its_dt_equals_single_runs(cloc):
     n = 2048
     out = cj.simulate_batch(cloc, refs, n, dts, n_bits=N_BITS, slots=2)
     assert out.e.shape == (f.size, n + 1)
-    singles = [cj.simulate_arrays(cloc, r, n, float(d), n_bits=N_BITS) for r, d in zip(refs, dts)]
+    singles = [_single(cloc, r, n_steps=n, dt=float(d), n_bits=N_BITS) for r, d in zip(refs, dts)]
     _members_equal(out, singles)
     assert all(int(o.reset.sum()) >= 8 for o in singles)
     fires = np.asarray(out.reset).sum(axis=0)
@@ -54,7 +62,7 @@ def test_batch_of_parameter_sets_equals_single_runs_and_warm_starts(cloc):
     x0 = np.zeros((3, cj.closed_loop(cloc).n_states))
     x0[1, 0] = 1e-3
     out = cj.simulate_batch(loops, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0, n_active=np.array([1500, 1200, 900]))
-    singles = [cj.simulate_arrays(lp, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0[i], n_active=na)
+    singles = [_single(lp, cj.step(), n_steps=1500, dt=1e-5, n_bits=N_BITS, x0=x0[i], n_active=na)
                for i, (lp, na) in enumerate(zip(loops, (1500, 1200, 900)))]
     _members_equal(out, singles)
     assert np.all(np.asarray(out.y[2, 901:]) == np.asarray(out.y[2, 900]))  # held after n_active

@@ -45,9 +45,9 @@ STEP = Reference(jnp.asarray(1.0, jnp.float64), jnp.asarray(0.0, jnp.float64), j
                  None, kind="sine")
 
 
-def losses(p, ref, dt, method="interp", temperature=None):
+def losses(p, ref, dt, method="interp", temperature=None, checkpoint=None):
     out = cj.simulate_arrays(make_loop(p), ref, N, dt, method=method, temperature=temperature, n_bits=N_BITS,
-                             delay=0.0)
+                             delay=0.0, checkpoint=checkpoint)
     itae = cj.itae(out.t, out.e) * 1e3
     l2 = jnp.sqrt(jnp.sum(out.e**2) * dt) * 1e2
     return jnp.stack([itae, l2]), jnp.sum(out.reset)
@@ -121,14 +121,17 @@ def test_checkpointed_gradient_equals_plain_one():
     """Chunked jax.checkpoint (the 1e6-step memory path) changes memory, not the gradient; the
     runs cross resets inside chunks, so the rematerialized reset branch is exercised."""
     p0 = params_at(100)
-    ref, dt, n = cj.sine(20.0), 1 / (20 * 2000), 1500
+    ref, dt, w = cj.sine(20.0), 1 / (20 * 2000), jnp.eye(2)[1]
+    # the plain gradient: _grad's program (N = 6000 steps in chunks of 78, checkpoint off below
+    # 25,000 steps), compiled by the sine case above; its twin below differs only by checkpoint=True,
+    # so one more program is compiled here, not two
+    g_plain, n_plain = _grad(p0, ref, dt, w), _f(p0, ref, dt)[1]
 
-    def loss(p, checkpoint):
-        out = cj.simulate_arrays(make_loop(p), ref, n, dt, n_bits=N_BITS, delay=0.0, checkpoint=checkpoint, chunk=64)
-        return jnp.sqrt(jnp.sum(out.e**2) * dt) * 1e2, jnp.sum(out.reset)
+    def checkpointed(p):
+        vals, n_res = losses(p, ref, dt, checkpoint=True)
+        return jnp.dot(w, vals), n_res
 
-    g_plain, n_plain = jax.jit(jax.grad(lambda p: loss(p, False), has_aux=True))(p0)
-    g_ck, n_ck = jax.jit(jax.grad(lambda p: loss(p, True), has_aux=True))(p0)
+    g_ck, n_ck = jax.jit(jax.grad(checkpointed, has_aux=True))(p0)
     assert int(n_plain) == int(n_ck) >= 2
     for k in PARAMS:
         assert float(g_ck[k]) == pytest.approx(float(g_plain[k]), rel=1e-9, abs=0.0), k
@@ -154,15 +157,23 @@ def test_reverse_equals_forward_and_fd_through_near_graze_resets():
     def loss(theta):
         lp = loop.replace(kp=kp0 * jnp.exp(theta[0]), reset=cj.fore(omega_r, jnp.tanh(theta[1])))
         out = cj.simulate_arrays(lp, ref, n, dt, n_bits=bits, delay=0.0)
-        return jnp.sum(out.t * jnp.abs(out.e)) * dt * 1e3, (jnp.sum(out.reset), jnp.sum(out.n_extra))
+        val = jnp.sum(out.t * jnp.abs(out.e)) * dt * 1e3
+        return val, (jnp.sum(out.reset), jnp.sum(out.n_extra), val)
 
     th = jnp.array([0.0, 0.1])
-    g_rev, (n_res, n_extra) = jax.jit(jax.grad(loss, has_aux=True))(th)
-    g_fwd, _ = jax.jit(jax.jacfwd(loss, has_aux=True))(th)
+    g_rev, (n_res, n_extra, _) = jax.jit(jax.grad(loss, has_aux=True))(th)
+    # forward mode also returns the loss (its primal, the aux): the finite differences below evaluate
+    # this program at th +- h instead of compiling a third one for the loss alone
+    fwd = jax.jit(jax.jacfwd(loss, has_aux=True))
+    g_fwd, _ = fwd(th)
     assert int(n_res) >= 10 and int(n_extra) >= 5  # the near-graze resets are exercised
     g_rev, g_fwd = np.asarray(g_rev), np.asarray(g_fwd)
     assert np.max(np.abs(g_rev - g_fwd)) <= 1e-8 * np.max(np.abs(g_fwd)), (g_rev, g_fwd)
-    f = jax.jit(loss)
+
+    def f(theta):
+        _, (n_r, n_e, val) = fwd(theta)
+        return val, (n_r, n_e)
+
     h = 1e-5
     for i in range(2):
         (vp, (np_, _)), (vm, (nm, _)) = f(th.at[i].add(h)), f(th.at[i].add(-h))

@@ -18,11 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compile_counter import backend_compiles
 
 import cloc_jax as cj
-
+from cloc_jax._references import Reference
 from cloc_jax._tune_objective import _bls_start
-from compile_counter import backend_compiles
 
 PLANT = cj.tf([4.0e4], [1.0, 40.0, 0.0])  # a damped mass, crossover near 30 Hz
 LOOP = cj.make_loop(PLANT, pre=cj.first_order(50.0, 2000.0), reset=cj.fore(2 * np.pi * 20.0, 0.0), kp=1.0)
@@ -54,13 +54,20 @@ def test_reverse_equals_forward_mode_for_hard_strategies(method):
     np.testing.assert_allclose(g_rev, g_fwd, rtol=1e-8, atol=1e-12 * np.abs(g_rev).max())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _smoothed():
     """The smoothed objective's value, gradient (reverse) and Jacobian (forward), temperature an input: one
-    compile each for every temperature."""
+    compile each for every temperature. The value is the forward program's primal (its aux): the central
+    differences evaluate that program, so the value alone needs no program of its own."""
     fn = cj.loop_objective_function(LOOP, _objective(cj.Smoothed(1.0)), PARAMS)
-    return (fn, jax.jit(lambda u, T: _total(fn, u, T)), jax.jit(jax.grad(lambda u, T: _total(fn, u, T))),
-            jax.jit(jax.jacfwd(lambda u, T: _total(fn, u, T))))
+
+    def total_twice(u, T):
+        tot = _total(fn, u, T)
+        return tot, tot
+
+    fwd_and_value = jax.jit(jax.jacfwd(total_twice, has_aux=True))
+    return (fn, lambda u, T: fwd_and_value(u, T)[1], jax.jit(jax.grad(lambda u, T: _total(fn, u, T))),
+            lambda u, T: fwd_and_value(u, T)[0])
 
 
 @pytest.mark.parametrize("T", [0.01, 0.1, 1.0])
@@ -104,19 +111,27 @@ def test_annealed_run_ends_on_numbers_the_hard_simulator_reproduces_and_compiles
     fn = cj.loop_objective_function(LOOP_OS, obj, {k: res.params[k] for k in PARAMS_OS}, steps=6)
     T_end = anneal.temperature(6, 6)
     assert float(T_end) == pytest.approx(1e-3)
-    vals = fn.values(jnp.asarray(fn.u0), T_end)
+    # under jit: one program (~6 s) instead of ~300 eager kernels (~15 s); the same function of u and T
+    vals = jax.jit(fn.values)(jnp.asarray(fn.u0), T_end)
     loop = res.loops()
     loop = loop if isinstance(loop, cj.Loop) else next(iter(loop.values()))
-    # hard resets, a quarter of the step, apart from the loss
-    out = cj.simulate(loop, cj.step(), T_END, T_END / N_STEP / 4)
-    overshoot = cj.step_metrics(out).overshoot
+    # hard resets, a quarter of the step, apart from the loss: both judge runs in one batch (one compiled
+    # program instead of simulate's and simulate_batch's). Member 0 is the step, as the sine generator at
+    # omega 0 and phase pi/2 (sin(pi/2) = 1 exactly; measured: y equals cj.simulate(loop, cj.step(), T_END,
+    # T_END / N_STEP / 4).y bit for bit, 4 * N_STEP = 4 * SPP * N_PER = 1536 steps both); member 1 is the
+    # tracking run from the same start (the base linear loop's sinusoidal steady state)
+    x0 = _bls_start(loop, 2 * np.pi * F_TRACK, True)
+    step_as_sine = Reference(jnp.asarray(1.0), jnp.asarray(0.0), jnp.asarray(np.pi / 2), None, kind="sine")
+    sim = cj.simulate_batch([loop, loop], [step_as_sine, cj.sine(F_TRACK)], 4 * SPP * N_PER,
+                            np.array([T_END / N_STEP / 4, 1.0 / (F_TRACK * 4 * SPP)]),
+                            x0=np.stack([np.zeros_like(x0), x0]))
+    step_run = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], sim)
+    assert float(step_run.t[-1]) == pytest.approx(T_END, rel=1e-12)
+    overshoot = cj.step_metrics(step_run, final_value=1.0).overshoot  # the step's amplitude
     assert overshoot > 0.01  # a step response that does overshoot: a meaningful comparison
     assert float(vals["step"]) == pytest.approx(overshoot, rel=1e-2)
-    # the tracking run from the same start (the base linear loop's sinusoidal steady state), hard resets at
-    # a quarter of the step, its last period measured here
-    x0 = _bls_start(loop, 2 * np.pi * F_TRACK, True)
-    sim = cj.simulate_batch(loop, cj.sine(F_TRACK), 4 * SPP * N_PER, 1.0 / (F_TRACK * 4 * SPP), x0=x0[None])
-    e, r = np.asarray(sim.e)[0, 1:][-4 * SPP:], np.asarray(sim.r)[0, 1:][-4 * SPP:]
+    # the tracking run, its last period measured here
+    e, r = np.asarray(sim.e)[1, 1:][-4 * SPP:], np.asarray(sim.r)[1, 1:][-4 * SPP:]
     assert math.exp(float(vals["tracking"])) == pytest.approx(math.sqrt(np.sum(e * e) / np.sum(r * r)), rel=1e-2)
 
 
