@@ -1,0 +1,61 @@
+"""Cost of one optimizer step of the paper's simulated tuning objective: value and value-and-gradient.
+
+    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS]     # e.g. 50,100,200 1,4 (the defaults)
+
+The objective is ``tune_paper_cloc(stage="simulated")``'s (:func:`cloc_jax.paper.tuning.paper_tuning_problem`)
+as a function of the tuner's unconstrained coordinates (:func:`cloc_jax.loop_objective_function`),
+at the anneal's final temperature; ``S`` starts near the printed CLOC (rows of ``U``). Prints, per
+``S``: the first call (compile included) and the best of three later calls, of the jitted value
+and of :meth:`~cloc_jax.LoopObjectiveFunction.value_and_grad` (what ``tune_loop`` runs each step).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import cloc_jax as cj  # noqa: E402
+from cloc_jax.paper.tuning import paper_tuning_problem  # noqa: E402
+
+
+def _timed(f, *a, rep=3):
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*a))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(rep):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*a))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    bws = tuple(float(b) for b in (argv[0] if argv else "50,100,200").split(","))
+    starts = tuple(int(s) for s in (argv[1] if len(argv) > 1 else "1,4").split(","))
+    t0 = time.perf_counter()
+    pr = paper_tuning_problem("simulated", bandwidths_hz=bws)
+    fn = cj.loop_objective_function(pr["builder"], pr["objective"], pr["specs"], steps=pr["steps"])
+    print(f"bandwidths {bws} Hz; setup {time.perf_counter() - t0:.1f} s; terms {[t.name for t in pr['objective'].terms]}")
+    T = pr["objective"].anneal.t_end if pr["objective"].anneal is not None else None
+    last = jnp.asarray(pr["steps"] - 1)
+    val = jax.jit(lambda U: fn.objective.total(fn.batched_values(U, T)))
+    vg = jax.jit(lambda U, s: fn.value_and_grad(U, s))
+    for S in starts:
+        U = jnp.asarray(np.tile(fn.u0, (S, 1)) + 0.01 * np.random.RandomState(0).randn(S, fn.u0.size))
+        c, t = _timed(val, U)
+        print(f"S={S} value:          first call {c:6.1f} s, then {t:.3f} s", flush=True)
+        c, t = _timed(vg, U, last)
+        print(f"S={S} value_and_grad: first call {c:6.1f} s, then {t:.3f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
