@@ -215,6 +215,7 @@ def open_loop_linear(loop: Loop, omega):
     jax.Array
         complex128, the shape of ``omega``.
     """
+    check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
     check_positive("omega", omega, unit="rad/s")
     if isinstance(loop.plant, FRDPlant):
         check_frd_range("open_loop_linear", loop.plant, omega)
