@@ -52,7 +52,7 @@ from ._lti import FrequencyResponse, evaluate_many, named_lti
 from ._pytree import pytree_dataclass, static
 from ._validate import as_float_array, check_finite, check_scalar, is_concrete
 
-__all__ = ["FRDPlant", "as_plant", "check_frd_range", "evaluate_blocks", "frd_values", "is_frd",
+__all__ = ["FRDPlant", "as_plant", "check_frd_range", "evaluate_blocks", "frd_values",
            "require_state_space"]
 
 #: Relative distance within which a frequency is a grid point (the stored value is returned).
@@ -236,11 +236,6 @@ class FRDPlant(FrequencyResponse):
         rng = "" if w is None else f", {w[0]:.4g}..{w[-1]:.4g} rad/s"
         d = f", delay={self.delay:g} s" if self.delay else ""
         return f"FRDPlant({np.size(self.omega)} frequencies{rng}{d}{'' if self.name is None else ', ' + self.name})"
-
-
-def is_frd(block) -> bool:
-    """True for an :class:`FRDPlant`."""
-    return isinstance(block, FRDPlant)
 
 
 def as_plant(obj):
