@@ -257,6 +257,17 @@ class StepTerm:
         Simulation steps per run (static), >= 2; default 768 (``dt = t_end / n_steps``).
     method : ResetTiming or str
         Reset timing of the runs, as :class:`TrackingTerm` (default ``"interp"``).
+    reference : float or mapping, optional
+        The value to beat per loop (one number for every loop, or a mapping loop name ->
+        number): an overshoot fraction > 0 (e.g. a PID's), each loop's value becomes
+        ``overshoot / reference`` (1 = as the reference); with ``kind="itae"`` an ITAE in s^2
+        > 0, the value ``ln(ITAE / reference)``. Default None: the plain values.
+    combine : str
+        ``"mean"`` (default) or ``"softmax"`` over the loops (the smooth maximum of
+        :class:`TrackingTerm`: the worst loop leads; with a ``reference``, every loop has to
+        beat its own).
+    temperature : float
+        Temperature of ``"softmax"``, > 0, in the values' units; default 0.05.
     name : str
         Key of the term in the result's ``terms``; default ``"step"``.
     """
@@ -267,7 +278,18 @@ class StepTerm:
     weight: float = 1.0
     n_steps: int = 768
     method: object = "interp"
+    reference: object = None
+    combine: str = "mean"
+    temperature: float = 0.05
     name: str = "step"
+
+    def _refs(self, keys):
+        if self.reference is None:
+            return None
+        if isinstance(self.reference, (int, float)):
+            return [float(self.reference)] * len(keys)
+        ref = dict(self.reference)
+        return [float(ref[k]) for k in keys]
 
     def _t_end(self, keys):
         if isinstance(self.t_end, (int, float)):
@@ -285,13 +307,16 @@ class StepTerm:
                 for k, te in zip(keys, self._t_end(keys))]
 
     def reduce(self, sims, p, loops):
+        refs = self._refs(select_loops(loops, self.loops))
         vals = []
-        for out in sims:
+        for i, out in enumerate(sims):
             if self.kind == "itae":
-                vals.append(jnp.log(itae(out["t"], out["e"])))
+                v = jnp.log(itae(out["t"], out["e"]))
+                vals.append(v if refs is None else v - math.log(refs[i]))
             else:
-                vals.append(jax.nn.relu(hermite_peak(out["t"], out["y"], out["dy"]) - 1.0))
-        return jnp.mean(jnp.stack(vals))
+                v = jax.nn.relu(hermite_peak(out["t"], out["y"], out["dy"]) - 1.0)
+                vals.append(v if refs is None else v / refs[i])
+        return combine_values(jnp.stack(vals), self.combine, self.temperature)
 
     def prepared(self, loops):
         if self.kind not in ("overshoot", "itae"):
@@ -305,4 +330,19 @@ class StepTerm:
         check_int("n_steps", self.n_steps, minimum=2)
         for te in self._t_end(keys):
             check_positive("t_end", te, unit="s")
+        if self.combine not in ("mean", "softmax"):
+            raise ValueError(f"StepTerm combine must be 'mean' or 'softmax', got {self.combine!r}")
+        if self.combine == "softmax":
+            check_positive("temperature", self.temperature)
+        try:
+            refs = self._refs(keys)
+        except KeyError as exc:
+            raise ValueError(f"StepTerm reference has no value for loop {exc}") from None
+        except (TypeError, ValueError):
+            raise ValueError(f"StepTerm reference must be a number or a mapping loop name -> number, "
+                             f"got {self.reference!r}") from None
+        for r in refs or ():
+            if not (math.isfinite(r) and r > 0):
+                raise ValueError(f"StepTerm reference must be finite and > 0 (an overshoot fraction or an "
+                                 f"ITAE in s^2), got {r!r}")
         return self

@@ -147,6 +147,60 @@ def test_bad_input_errors():
         LoopObjective((PhaseMarginTerm(40.0, "loop", 1.0), PhaseMarginTerm(30.0, "loop", 1.0)))
     with pytest.raises(ValueError, match="kind must be"):
         tune_loop(loop, [StepTerm(1.0, kind="peak")], {"kp": 1.0}, steps=1)
+    loops = {"a": loop, "b": loop}
+    with pytest.raises(ValueError, match="combine must be"):
+        StepTerm(1.0, combine="max").prepared(loops)
+    with pytest.raises(ValueError, match="temperature must be > 0"):
+        StepTerm(1.0, combine="softmax", temperature=0.0).prepared(loops)
+    with pytest.raises(ValueError, match="reference has no value for loop 'b'"):
+        StepTerm(1.0, reference={"a": 0.5}).prepared(loops)
+    with pytest.raises(ValueError, match="reference must be finite and > 0"):
+        StepTerm(1.0, reference=-0.1).prepared(loops)
+    with pytest.raises(ValueError, match="reference must be a number or a mapping"):
+        StepTerm(1.0, reference="pid").prepared(loops)
+
+
+def test_step_term_reference_and_softmax_against_numpy():
+    """``StepTerm(reference=, combine="softmax")`` on synthetic runs whose peaks are known: each loop's
+    overshoot over its reference, soft maximum ``T (logsumexp(v/T) - ln n)`` computed in numpy; ITAE
+    against a reference is ``ln(ITAE / ref)``."""
+    t = np.linspace(0.0, 1.0, 201)
+    sims = []
+    for amp in (0.3, 0.5):  # y = 1 + amp sin(pi t): peak 1 + amp at t = 0.5 (a sample)
+        y = 1.0 + amp * np.sin(np.pi * t)
+        sims.append(dict(t=jnp.asarray(t), y=jnp.asarray(y), dy=jnp.asarray(amp * np.pi * np.cos(np.pi * t)),
+                         e=jnp.asarray(1.0 - y)))
+    loops = {"a": None, "b": None}
+    refs = {"a": 0.4, "b": 0.45}
+    v = np.array([0.3 / 0.4, 0.5 / 0.45])
+    T = 0.05
+    term = StepTerm(1.0, reference=refs, combine="softmax", temperature=T)
+    want = T * (np.log(np.mean(np.exp(v / T))))
+    assert float(term.reduce(sims, None, loops)) == pytest.approx(want, rel=1e-12)
+    assert float(StepTerm(1.0, reference=refs).reduce(sims, None, loops)) == pytest.approx(v.mean(), rel=1e-12)
+    assert float(StepTerm(1.0).reduce(sims, None, loops)) == pytest.approx(0.4, rel=1e-12)
+    it = [np.trapezoid(t * np.abs(np.asarray(s["e"])), t) for s in sims]
+    got = float(StepTerm(1.0, kind="itae", reference=0.01).reduce(sims, None, loops))
+    assert got == pytest.approx(np.mean(np.log(np.asarray(it) / 0.01)), rel=1e-3)
+
+
+def test_pid_step_overshoot_matches_scipy_step_response():
+    """The PID reference of the paper objective's ``step_pid`` term against scipy's step response of
+    the same closed loop on a grid 4x finer (an independent integration)."""
+    import scipy.signal
+
+    from cloc_jax.paper.design import paper_example
+    from cloc_jax.paper.objectives import pid_step_overshoot
+
+    got = pid_step_overshoot((50.0, 200.0), n_grid=4000)
+    for bw in (50.0, 200.0):
+        cl = cloc_jax.closed_loop(paper_example("pid", bw))
+        cy, dy = cl.row("y")
+        sys = scipy.signal.StateSpace(np.asarray(cl.A), np.asarray(cl.B)[:, None], np.asarray(cy)[None, :],
+                                      np.array([[float(dy)]]))
+        t_end = 30e-3 * 100.0 / bw
+        _, y = scipy.signal.step(sys, T=np.linspace(0.0, t_end, 16001))
+        assert got[f"{bw:g}"] == pytest.approx(float(np.max(y)) - 1.0, abs=2e-6)
 
 
 def test_df_tracking_term_matches_linear_closed_loop_and_finite_differences():
