@@ -13,7 +13,7 @@ phase margin at 100 Hz), as a function of the tuner's unconstrained coordinates 
 omega_t, omega_i within the trust bounds). Both sides start from the printed CLOC (``u0``).
 
 - **Adam** (the project): :func:`cloc_jax.tune_loop` with the stage's defaults (Adam on a warm-up +
-  cosine schedule, learning rate 0.02, 4 starts batched, spread 0.15, 60 steps, the smoothed reset
+  cosine schedule, learning rate 0.05, 4 starts batched, spread 0.15, 150 steps, the smoothed reset
   annealed from temperature 1 to 1e-3 over the first 60 % of the steps); one compiled
   value-and-grad program for all starts. ``chunk=1`` (progress after every step; the trajectory
   does not depend on the chunk). Its loss is comparable with Nelder-Mead's only in the cold part of
@@ -274,7 +274,7 @@ def _budget_from_env():
 def run(quick: bool = False, *, budget_s: float | None = None, bandwidths=None, steps: int | None = None,
         n_starts: int | None = None, maxfev: int | None = None, smoke: bool = False, isolate: bool | None = None,
         plot: bool = True) -> dict:
-    """The benchmark (module docstring). Default: three bandwidths, the library's 60 steps and 4
+    """The benchmark (module docstring). Default: three bandwidths, the library's 150 steps and 4
     starts, Nelder-Mead capped at Adam's wall time. ``quick``: 100 Hz only, 12 steps, each side
     capped at 300 s. ``budget_s`` (or ``$CLOC_JAX_BENCH_BUDGET_S``) caps each side's wall time.
     ``smoke``: the cheap frequency-domain objective, in this process (``isolate`` default False)."""
@@ -285,7 +285,7 @@ def run(quick: bool = False, *, budget_s: float | None = None, bandwidths=None, 
                    maxfev=maxfev or 25, budget_s=budget_s)
     else:
         bws = [100.0] if (quick and bandwidths is None) else [float(b) for b in (bandwidths or (50.0, 100.0, 200.0))]
-        cfg = dict(setting="sim", bandwidths=bws, steps=steps or (12 if quick else 60), n_starts=n_starts,
+        cfg = dict(setting="sim", bandwidths=bws, steps=steps or (12 if quick else 150), n_starts=n_starts,
                    maxfev=maxfev or 2000, budget_s=budget_s if budget_s is not None else (300.0 if quick else None))
     isolate = (not smoke) if isolate is None else isolate
     side = _child if isolate else _side
@@ -414,7 +414,7 @@ def main(argv=None) -> int:
     ap.add_argument("--smoke", action="store_true", help="a cheap frequency-domain objective, seconds")
     ap.add_argument("--budget", type=float, default=None, help="wall-time cap per side, s (compile included)")
     ap.add_argument("--bandwidths", type=float, nargs="+", default=None, help="loops, Hz (must include 100)")
-    ap.add_argument("--steps", type=int, default=None, help="Adam steps (default 60; the anneal follows them)")
+    ap.add_argument("--steps", type=int, default=None, help="Adam steps (default 150, the stage's; the anneal follows them)")
     ap.add_argument("--n-starts", type=int, default=None, help="Adam starts (default 4)")
     ap.add_argument("--maxfev", type=int, default=None, help="Nelder-Mead evaluations at most (default 2000)")
     ap.add_argument("--out", type=Path, default=None, help="folder of tune_sim.json (default benchmarks/results)")

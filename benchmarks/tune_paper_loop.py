@@ -1,6 +1,7 @@
 """Loop tuning on the paper's example: the printed CLOC retuned at 50/100/200 Hz (issue 4, part 2).
 
     python -m benchmarks.tune_paper_loop [--stage df|simulated] [--steps N] [--out FILE.json] [--figure FILE.png]
+    python -m benchmarks.tune_paper_loop --stage simulated --builtin   # the package's built-in result
 
 Runs :func:`cloc_jax.tune_paper_cloc` (default stage ``"df"``: Adam on describing-function
 tracking at bw/20 and DF phase margins; ``"simulated"``: gradients through the hard-reset
@@ -34,7 +35,14 @@ def main(argv=None) -> int:
                     help="before/after PNG (default: next to --out, tune_paper_loop.png)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--no-measure", action="store_true", help="skip the hard-reset before/after measurements")
+    ap.add_argument("--builtin", action="store_true",
+                    help="write the package's built-in result (cloc_jax/data/tuned_paper_cloc.json, which "
+                         "`cloc-jax reproduce` reads) instead of --out, with the tuned loops measured again "
+                         "at a quarter of every dt")
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.builtin and args.no_measure:
+        ap.error("--builtin needs the measurements (drop --no-measure)")
 
     import jax
 
@@ -51,11 +59,30 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
 
     res = cloc_jax.tune_paper_cloc(steps=args.steps, stage=args.stage, learning_rate=args.learning_rate,
-                                   measure=not args.no_measure, callback=progress)
+                                   measure=not args.no_measure, callback=progress, seed=args.seed)
     res["progress"] = marks
+    res["seed"] = args.seed
+    if args.builtin:
+        from cloc_jax.paper.tuned import BUILTIN_TUNED
+        from cloc_jax.paper.tuning import measure_paper_loops, paper_cloc_builder
+
+        t1 = time.perf_counter()
+        loops = paper_cloc_builder()(res["params"])
+        res["measured_check_dt_quarter"] = {
+            "tuned": measure_paper_loops(loops, step_n_steps=24000, dt_max=2.5e-6, dt_track_per_bw=1 / 160),
+            "note": "the tuned loops measured again with every dt divided by 4 (step: 24000 steps; "
+                    "tracking dt <= min(1/(160 bw), 2.5e-6 s))"}
+        res["wall_measure_check_s"] = time.perf_counter() - t1
+        if args.figure is None:  # the figure stays with the benchmark results, not in the package
+            args.figure = DEFAULT_OUT.with_suffix(".png")
+        args.out = Path(BUILTIN_TUNED)
     res["command"] = "python -m benchmarks.tune_paper_loop " + " ".join(argv if argv is not None else sys.argv[1:])
+    import numpy
+    import optax
+
     res["machine"] = dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
-                          cpu_count=__import__("os").cpu_count())
+                          numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
+                          cpu_count=__import__("os").cpu_count(), load_avg_at_end=list(__import__("os").getloadavg()))
     res["wall_total_s"] = time.perf_counter() - t0
     atomic_write_json(args.out, res)
     print(f"[tune_paper_loop] wrote {args.out}", file=sys.stderr)

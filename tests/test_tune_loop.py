@@ -248,6 +248,26 @@ def test_paper_tuner_bad_input_errors():
         paper_df_objective(reference=ref, pm_target_deg=40.0, weights={"overshoot": 1.0})
 
 
+def test_paper_objective_record_is_json():
+    """The objective record ``tune_paper_cloc`` writes (each term's settings) is strict JSON with
+    every simulated term's reset timing and references (a Smoothed object once broke the write of a
+    finished tuning run)."""
+    import json
+
+    from cloc_jax.paper.objectives import paper_objective
+    from cloc_jax.paper.tuning import _term_settings
+
+    obj = paper_objective(reference={"50": (1.0, 1.0, 1.0), "100": (1.0, 1.0, 1.0), "200": (1.0, 1.0, 1.0)},
+                          step_reference={"50": 0.55, "100": 0.41, "200": 0.42}, pm_target_deg=41.0)
+    rec = [dict(name=t.name, weight=t.weight, **_term_settings(t)) for t in obj.terms]
+    back = json.loads(json.dumps(rec, allow_nan=False))
+    by_name = {r["name"]: r for r in back}
+    assert set(by_name) == {"tracking", "peak", "step", "step_pid", "chatter", "stability", "phase_margin"}
+    assert by_name["step_pid"]["method"] == "Smoothed(temperature=1)"
+    assert by_name["step_pid"]["reference"] == {"50": 0.55, "100": 0.41, "200": 0.42}
+    assert by_name["step_pid"]["combine"] == "softmax"
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(patience=0), "patience"),
     (dict(tol=-1.0), "tol"),

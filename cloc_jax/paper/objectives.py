@@ -32,14 +32,15 @@ from .._tune_terms import DFTrackingTerm, PhaseMarginTerm, PhaseSlopeTerm, Stabi
 from .design import BANDWIDTHS_HZ, CROSSOVER_RAD_S, OMEGA_H, OMEGA_L, PAPER, paper_example
 
 __all__ = ["DEFAULT_WEIGHTS", "DF_WEIGHTS", "DF_PM_FLOORS_DEG", "paper_objective", "paper_df_objective",
-           "df_sensitivity", "pid_sensitivity", "printed_tracking_ratios"]
+           "df_sensitivity", "pid_sensitivity", "pid_step_overshoot", "printed_tracking_ratios"]
 
-DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "chatter": 0.2, "stability": 1.0, "phase_margin": 0.02}
+DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 2.0, "chatter": 1.0, "stability": 1.0,
+                   "phase_margin": 0.02}
 DF_WEIGHTS = {"tracking_df": 10.0, "phase_margin": 1.0, "phase_margin_floor": 1.0, "phase_slope": 0.0}
 DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 
 
-def paper_objective(*, reference=None, peak_reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
+def paper_objective(*, reference=None, peak_reference=None, step_reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
                     bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
                     track_hz=(1.0,), track_fractions=(0.05, 0.1), peak_fractions=(0.8, 1.0, 1.25),
                     max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None) -> LoopObjective:
@@ -59,6 +60,10 @@ def paper_objective(*, reference=None, peak_reference=None, pm_target_deg=None, 
       against ``peak_reference`` (the PID's ``|S|`` there), soft maximum: the simulated
       sensitivity peak below the PID's;
     - ``step``: mean step overshoot, ``step_ms_at_100hz * 100/bw`` ms;
+    - ``step_pid``: the same runs, each loop's overshoot divided by ``step_reference`` (the PID's,
+      :func:`pid_step_overshoot`), soft maximum: every bandwidth's overshoot below the PID's
+      (the mean alone let the 50 Hz loop overshoot more than the PID while the others fell);
+      left out when ``step_reference`` is None;
     - ``chatter``: resets per period above ``max_resets`` and unresolved crossings in those runs;
     - ``stability``: the base linear loops' poles left of ``-2 pi stability_margin_hz``;
     - ``phase_margin``: ``relu(target - PM_100)^2``, target the PID's DF phase margin at 100 Hz plus
@@ -69,13 +74,16 @@ def paper_objective(*, reference=None, peak_reference=None, pm_target_deg=None, 
     reference, peak_reference : mapping, optional
         Loop name -> tuple of ratios, one per tracking (peak) frequency, > 0; default None:
         plain ``ln`` ratios.
+    step_reference : mapping, optional
+        Loop name -> overshoot fraction to beat, > 0 (:func:`pid_step_overshoot`); default None:
+        no ``step_pid`` term.
     pm_target_deg : float, optional
         Phase-margin target at 100 Hz, degrees; default the PID's plus ``pm_margin_deg``.
     pm_margin_deg : float
         Added to the PID's margin for the default target; default 0.8.
     weights : mapping, optional
-        Overrides of :data:`DEFAULT_WEIGHTS` (keys ``tracking, peak, step, chatter, stability,
-        phase_margin``).
+        Overrides of :data:`DEFAULT_WEIGHTS` (keys ``tracking, peak, step, step_pid, chatter,
+        stability, phase_margin``).
     bandwidths_hz : tuple
         The loops' bandwidths (default 50, 100, 200).
     n_steps : int
@@ -122,6 +130,9 @@ def paper_objective(*, reference=None, peak_reference=None, pm_target_deg=None, 
                      method=smooth, reference=peak_reference, combine="softmax", temperature=temperature,
                      name="peak"),
         StepTerm(t_end, weight=w["step"], n_steps=n_steps, method=smooth),
+        *([] if step_reference is None else [
+            StepTerm(t_end, weight=w["step_pid"], n_steps=n_steps, method=smooth, reference=dict(step_reference),
+                     combine="softmax", temperature=temperature, name="step_pid")]),
         ChatterTerm(both, loops=tuple(keys), weight=w["chatter"], steps_per_period=spp, n_periods=track_periods,
                     method=smooth, max_resets=max_resets),
         StabilityTerm(margin=2 * np.pi * float(stability_margin_hz), scale=2 * np.pi, weight=w["stability"]),
@@ -203,6 +214,39 @@ def pid_sensitivity(peak_fractions=(0.8, 1.0, 1.25), bandwidths_hz=BANDWIDTHS_HZ
         lp = paper_example("pid", float(b))
         w = 2 * np.pi * float(b) * np.asarray(peak_fractions, float)
         out[f"{b:g}"] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, w)))))
+    return out
+
+
+def pid_step_overshoot(bandwidths_hz=BANDWIDTHS_HZ, step_ms_at_100hz=30.0, n_grid=20000) -> dict:
+    """``{"50": overshoot, ...}``: the paper's PID's unit-step overshoot (a fraction) at each
+    bandwidth, over ``step_ms_at_100hz * 100/bw`` ms, from the exact linear step response
+    ``x(t) = A^-1 (e^{A t} - I) B`` of :func:`cloc_jax.closed_loop` on ``n_grid`` intervals, the
+    largest sample refined by the parabola through it and its neighbours (the PID has no reset:
+    its step is exact; the grid's error on the peak is O((t_end / n_grid)^2))."""
+    import scipy.linalg
+
+    from .._closed_loop import closed_loop
+
+    out = {}
+    for b in bandwidths_hz:
+        cl = closed_loop(paper_example("pid", float(b)))
+        A, B = np.asarray(cl.A), np.asarray(cl.B)
+        cy, dy = cl.row("y")
+        cy, dy = np.asarray(cy), float(dy)
+        h = step_ms_at_100hz * 1e-3 * 100.0 / float(b) / n_grid
+        phi = scipy.linalg.expm(A * h)
+        gam = np.linalg.solve(A, (phi - np.eye(A.shape[0])) @ B)
+        x = np.zeros(A.shape[0])
+        y = np.empty(n_grid + 1)
+        y[0] = dy
+        for k in range(n_grid):
+            x = phi @ x + gam
+            y[k + 1] = cy @ x + dy
+        j = int(np.clip(np.argmax(y), 1, n_grid - 1))
+        y0, y1, y2 = y[j - 1], y[j], y[j + 1]
+        den = y0 - 2 * y1 + y2
+        peak = y1 - 0.125 * (y2 - y0) ** 2 / den if den < 0 else y1
+        out[f"{b:g}"] = float(max(peak - 1.0, 0.0))
     return out
 
 

@@ -45,7 +45,8 @@ from .._tune_loop import tune_loop
 from .._tune_params import Param
 from .._validate import check_int, check_positive, check_range
 from .design import BANDWIDTHS_HZ, PAPER, paper_cloc, paper_example, paper_start
-from .objectives import df_sensitivity, paper_df_objective, paper_objective, pid_sensitivity, printed_tracking_ratios
+from .objectives import (df_sensitivity, paper_df_objective, paper_objective, pid_sensitivity, pid_step_overshoot,
+                         printed_tracking_ratios)
 
 __all__ = ["DEFAULT_FREE_DF", "DEFAULT_FREE_LOOP", "measure_paper_loops", "paper_cloc_builder", "paper_tuning_problem",
            "tune_paper_cloc"]
@@ -142,13 +143,17 @@ class _PaperCLOCBuilder:
 
 
 def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz=(1.0,), step_ms_at_100hz=30.0,
-                        step_n_steps=6000, dt_track_per_bw=1 / 40, method="interp") -> dict:
+                        step_n_steps=6000, dt_track_per_bw=1 / 40, dt_max=1e-5, method="interp") -> dict:
     """Hard-reset measurements of ``{"50": Loop, ...}`` (keys: bandwidth in Hz): DF phase margin
     (:func:`cloc_jax.phase_margin`), step overshoot / ITAE / settling time / resets
     (``cloc_jax.simulate`` + ``step_metrics``, ``step_n_steps`` steps over ``step_ms_at_100hz *
-    100/bw`` ms), and ``||e||_2/||r||_2`` (``cloc_jax.sensitivity_sweep``, settle time from the
+    100/bw`` ms: dt = 1e-5 s at 50 Hz with the defaults), and ``||e||_2/||r||_2``, resets per
+    period and multiple-crossing steps (``cloc_jax.sensitivity_sweep``, settle time from the
     loop's slowest pole) at ``track_fractions * bw`` and at ``track_hz``, with
-    ``dt <= dt_track_per_bw / bw``."""
+    ``dt <= min(dt_track_per_bw / bw, dt_max)`` (default ``dt_max`` 1e-5 s: a reset pair that
+    grazes zero lasts tens of microseconds in these loops, and coarser steps do not see it).
+    ``bls_stable``: every pole of the base linear closed loop in the open left half-plane."""
+    from .._closed_loop import closed_loop
     from .._metrics import step_metrics
     from .._references import step
     from .._simulate import simulate
@@ -166,13 +171,15 @@ def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz
             sm = step_metrics(res)
             trk = {}
             for f in freqs:  # one sweep per frequency: each gets dt <= dt_track_per_bw / bw
-                spp = int(math.ceil(bw / (f * dt_track_per_bw) / 8.0)) * 8
+                spp = int(math.ceil(1.0 / (f * min(dt_track_per_bw / bw, dt_max)) / 8.0 - 1e-9)) * 8
                 sw = sensitivity_sweep(loop, [f], steps_per_period=spp, method=method)
                 trk[f"{f:g}"] = dict(ratio=float(sw.ratio[0]), converged=bool(sw.converged[0]),
-                                     n_periods=int(sw.n_periods), steps_per_period=spp,
+                                     n_periods=int(sw.n_periods), steps_per_period=spp, dt_s=1.0 / (f * spp),
                                      resets_per_period=int(sw.resets_per_period[0]),
                                      multiple_crossings=int(sw.n_multiple_crossings[0]))
+        bls = bool(np.all(np.linalg.eigvals(np.asarray(closed_loop(loop).A)).real < 0))
         out[key] = dict(
+            bls_stable=bls, dt_step_s=t_end / step_n_steps,
             phase_margin_deg=float(pm.pm_deg), crossover_hz=float(pm.crossover_hz), overshoot=float(sm.overshoot),
             itae=float(sm.itae), settling_time_s=float(sm.settling_time), rise_time_s=float(sm.rise_time),
             n_resets_step=int(res.n_resets), multiple_crossing_steps=int(res.n_multiple_crossings),
@@ -220,8 +227,8 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
     """
     if stage not in ("df", "simulated"):
         raise ValueError(f"stage must be 'df' or 'simulated', got {stage!r}")
-    steps = (2000 if stage == "df" else 60) if steps is None else steps
-    learning_rate = (0.05 if stage == "df" else 0.02) if learning_rate is None else learning_rate
+    steps = (2000 if stage == "df" else 150) if steps is None else steps
+    learning_rate = 0.05 if learning_rate is None else learning_rate
     free = (DEFAULT_FREE_DF if stage == "df" else DEFAULT_FREE_LOOP) if free is None else tuple(free)
     if trust_factor is not None:
         check_range("trust_factor", trust_factor, 1.0, float("inf"), lo_open=True, hi_open=True)
@@ -270,6 +277,7 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
             okw.setdefault("reference", printed_tracking_ratios(printed_loops, **{
                 k: okw[k] for k in ("track_hz", "track_fractions", "n_steps", "track_periods") if k in okw}))
             okw.setdefault("peak_reference", pid_sensitivity(okw.get("peak_fractions", (0.8, 1.0, 1.25)), bws))
+            okw.setdefault("step_reference", pid_step_overshoot(bws, okw.get("step_ms_at_100hz", 30.0)))
         obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
         tune_kw.update(chunk=10, n_starts=4, spread=0.15)
     return dict(builder=builder, objective=obj, specs=specs, fixed=fixed, steps=steps, learning_rate=learning_rate,
@@ -288,21 +296,21 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     omega_t, omega_i; the shaping filter held), ``steps`` default 2000, ``learning_rate`` 0.05,
     ``n_starts`` 8, ``chunk`` 100; about a minute of compilation, then seconds. ``stage="simulated"``: Adam on
     :func:`paper_objective` (tracking and step overshoot simulated with the hard-reset
-    simulator, gradients through it), free :data:`DEFAULT_FREE_LOOP`, ``steps`` default 60,
-    ``learning_rate`` 0.02, ``n_starts`` 4; about 1.5 minutes of compilation, then 10-17 s per
-    step on a 2-core CPU (measured at load 4: 1084 s for the 60 steps).
+    simulator, gradients through it), free :data:`DEFAULT_FREE_LOOP`, ``steps`` default 150,
+    ``learning_rate`` 0.05, ``n_starts`` 4; about 1.5 minutes of compilation, then about 1.6 s
+    per step on a 2-core CPU (the built-in result: ``wall_tune_s`` in its JSON).
     The start point is :func:`paper_start` (the printed CLOC; M = N = 8); the loops are
     built by :func:`paper_cloc_builder` (kp set for 50, 100 and 200 Hz bandwidth).
 
     Parameters
     ----------
     steps : int, optional
-        Adam steps, >= 1; default 2000 (``"df"``) or 60 (``"simulated"``).
+        Adam steps, >= 1; default 2000 (``"df"``) or 150 (``"simulated"``).
     stage : str
         ``"df"`` (default) or ``"simulated"`` (above).
     learning_rate : float, optional
-        Peak Adam learning rate in the unconstrained coordinates, > 0; default 0.05
-        (``"df"``) or 0.02 (``"simulated"``).
+        Peak Adam learning rate in the unconstrained coordinates, > 0; default 0.05 (both
+        stages; the simulated stage used 0.02 before its ``step_pid`` term, and stopped short).
     free : sequence of str, optional
         Names to tune, among ``zeta, eta, gamma, omega_r, kappa, omega_f, omega_l, omega_d,
         omega_t, omega_i``; the others are held at the printed values. Default
@@ -313,8 +321,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     weights : mapping, optional
         Term weights overriding the stage's defaults: :data:`DF_WEIGHTS` (keys
         ``tracking_df, phase_margin, phase_margin_floor, phase_slope``; other keys are a
-        ValueError) or :data:`DEFAULT_WEIGHTS` (``tracking, step, phase_margin,
-        phase_slope``).
+        ValueError) or :data:`DEFAULT_WEIGHTS` (``tracking, peak, step, step_pid, chatter,
+        stability, phase_margin``).
     pm_target_deg : float, optional
         Target DF phase margin at 100 Hz, degrees; default the PID's DF phase margin at
         100 Hz (:func:`cloc_jax.phase_margin`) plus 0.8 deg.
@@ -399,11 +407,16 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
 
 
 def _term_settings(t) -> dict:
+    """The JSON-able settings of a term (a reset timing object as its repr, e.g. ``Smoothed(temperature=1)``)."""
+    from .._reset_timing import ResetTiming
+
     d = {}
     for k in ("target_deg", "freqs_hz", "t_end", "n_steps", "steps_per_period", "n_periods", "method", "kind",
               "omega_l", "omega_h", "beta", "reference", "combine", "temperature"):
         if hasattr(t, k):
             v = getattr(t, k)
+            if isinstance(v, ResetTiming):
+                v = repr(v)
             d[k] = ({str(a): (list(b) if isinstance(b, tuple) else b) for a, b in v.items()} if isinstance(v, Mapping)
                     else (list(v) if isinstance(v, tuple) else v))
     return d
