@@ -8,14 +8,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # in a subprocess).
 os.environ.setdefault("CLOC_JAX_CACHE_DIR", "off")
 
-# Compilation dominates this suite's time (thousands of small programs, most run once or twice):
-# XLA's CPU backend at LLVM optimisation level 0 compiles them faster (130 -> 107 s on
-# test_parallel_branch + test_sim_batch, 2-core machine) while running the same operations, without
-# fast-math either way. Tests only: the library and its users keep XLA's default level. A level
-# given in XLA_FLAGS is kept.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
 import jax  # noqa: E402
 
 # Tests run in float64, as users are told to (the library itself only warns).
