@@ -848,8 +848,11 @@ def frequency_response(sys, omega) -> FrequencyResponse:
 
     Parameters
     ----------
-    sys : LTI or anything :func:`as_lti` accepts
-        The block (its delay included); python-control ``StateSpace``/``TransferFunction``.
+    sys : LTI or anything :func:`as_lti` accepts, or frequency-response data
+        The block (its delay included); python-control ``StateSpace``/``TransferFunction``; an
+        :class:`cloc_jax.FRDPlant` or a python-control ``FrequencyResponseData``
+        (:meth:`cloc_jax.FRDPlant.frequency_response`: interpolated between its grid points, a
+        ValueError outside them).
     omega : array_like
         Frequency in rad/s (finite), any shape.
 
@@ -865,6 +868,15 @@ def frequency_response(sys, omega) -> FrequencyResponse:
     >>> round(float(mag[0]), 6), round(float(phase[0]), 6)
     (0.707107, -0.785398)
     """
+    from ._frd import FRDPlant, frd_from_control  # (the data module builds on this one)
+
+    if isinstance(sys, FRDPlant):
+        return sys.frequency_response(omega)
+    if type(sys).__module__.startswith("control"):
+        import control
+
+        if isinstance(sys, control.FrequencyResponseData):
+            return frd_from_control(sys).frequency_response(omega)
     sys = named_lti("sys", sys)
     omega = as_float_array("omega", omega)
     check_finite("omega", omega)

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from ._closed_loop import closed_loop
+from ._frd import require_state_space
 from ._loop import Loop
 from ._tune_cglp import _make_problem
 from ._validate import check_positive
@@ -315,7 +316,8 @@ class StabilityTerm:
         return jnp.sum(jax.nn.relu((a + self.margin) / self.scale) ** 2)
 
     def prepared(self, loops):
-        select_loops(loops, self.loops)
+        for k in select_loops(loops, self.loops):  # refused when the objective is built, not at its first value
+            require_state_space(loops[k].plant, "StabilityTerm (the base linear loop's poles)")
         if not math.isfinite(float(self.margin)):
             raise ValueError(f"StabilityTerm margin must be a finite number of rad/s, got {self.margin!r}")
         check_positive("scale", self.scale, unit="rad/s")

@@ -114,6 +114,13 @@ def test_the_stored_value_is_returned_bit_for_bit_and_the_class_is_a_frequency_r
     assert back.delay == 1e-3 and back.name == "p" and len(leaves) == 2
     got = jax.jit(frd_values)(P, jnp.asarray(W))
     np.testing.assert_array_equal(np.asarray(got), np.asarray(P.complex)[np.searchsorted(GRID, W)])
+    # the function form takes data too (python-control's FRD included): the method's values
+    for data in (P, cj.to_frd(P)):
+        got = cj.frequency_response(data, W)
+        assert isinstance(got, cj.FrequencyResponse)
+        np.testing.assert_array_equal(np.asarray(got.complex), np.asarray(P.frequency_response(W).complex))
+    with pytest.raises(ValueError, match="frequency_response.*range"):
+        cj.frequency_response(P, [1.0, 3e6])
     # a FrequencyResponse is a plant too
     loop = cj.make_loop(cj.frequency_response(mass_plant(), GRID), kp=3.0)
     assert isinstance(loop.plant, cj.FRDPlant) and "FRD" in repr(loop)
@@ -268,10 +275,6 @@ def test_from_control_with_a_delay():
 
 
 # ----------------------------------------------------------------------------- refusals and errors
-def _values_at_start(fn):
-    return fn.values(fn.u0)
-
-
 def test_the_simulator_and_the_state_space_tools_refuse_an_frd_plant(pairs):
     frd = pairs["cloc"][1]
     lin = pairs["pid"][1]
@@ -287,9 +290,9 @@ def test_the_simulator_and_the_state_space_tools_refuse_an_frd_plant(pairs):
         "hbeta_test": lambda: cj.hbeta_test(frd),
         "StepTerm": lambda: cj.loop_objective_function(frd, cj.LoopObjective((cj.StepTerm(0.01, n_steps=64),)),
                                                        {"kp": float(frd.kp)}),
-        # (the term reads the base linear loop's poles when evaluated)
-        "StabilityTerm": lambda: _values_at_start(
-            cj.loop_objective_function(frd, cj.LoopObjective((cj.StabilityTerm(),)), {"kp": float(frd.kp)})),
+        # refused when the objective is built (before any value is computed)
+        "StabilityTerm": lambda: cj.loop_objective_function(frd, cj.LoopObjective((cj.StabilityTerm(),)),
+                                                            {"kp": float(frd.kp)}),
     }
     for what, call in calls.items():
         with pytest.raises(TypeError, match="state-space or transfer-function plant.*plant is frequency-response"):
