@@ -1,9 +1,10 @@
 """The tuned CLOC that ships with the package, and the reader of tuned-parameter files.
 
-``cloc_jax/data/tuned_paper_cloc.json`` is the output of ``python -m benchmarks.tune_paper_loop``
-(:func:`cloc_jax.tune_paper_cloc`: DF-objective gradient descent, measured with the hard-reset
-simulator), so that ``reproduce`` shows a tuned design without re-running a tuning job of
-several minutes.
+``cloc_jax/data/tuned_paper_cloc.json`` is the output of ``python -m benchmarks.tune_paper_loop
+--stage simulated --builtin`` (:func:`cloc_jax.tune_paper_cloc`, stage ``"simulated"``: Adam through
+the simulator at 50, 100 and 200 Hz, then measured with the hard-reset simulator at dt <= 1e-5 s and
+again at a quarter of every dt), so that ``reproduce`` shows a tuned design without re-running a
+tuning job of several minutes.
 """
 
 from __future__ import annotations
