@@ -17,6 +17,7 @@ simulated with ``method="interp"``, and ||e||/||r|| against frequency, PID vs pr
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -82,7 +83,7 @@ def main(argv=None) -> int:
 
     res["machine"] = dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
                           numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
-                          cpu_count=__import__("os").cpu_count(), load_avg_at_end=list(__import__("os").getloadavg()))
+                          cpu_count=os.cpu_count(), load_avg_at_end=list(os.getloadavg()))
     res["wall_total_s"] = time.perf_counter() - t0
     atomic_write_json(args.out, res)
     print(f"[tune_paper_loop] wrote {args.out}", file=sys.stderr)

@@ -52,7 +52,7 @@ from ._lti import FrequencyResponse, evaluate_many, named_lti
 from ._pytree import pytree_dataclass, static
 from ._validate import as_float_array, check_finite, check_scalar, is_concrete
 
-__all__ = ["FRDPlant", "as_plant", "check_frd_range", "evaluate_blocks", "frd_values",
+__all__ = ["FRDPlant", "as_frd", "as_plant", "check_frd_range", "evaluate_blocks", "frd_values",
            "require_state_space"]
 
 #: Relative distance within which a frequency is a grid point (the stored value is returned).
@@ -238,10 +238,10 @@ class FRDPlant(FrequencyResponse):
         return f"FRDPlant({np.size(self.omega)} frequencies{rng}{d}{'' if self.name is None else ', ' + self.name})"
 
 
-def as_plant(obj):
-    """A plant for :func:`cloc_jax.make_loop`: an :class:`FRDPlant` for frequency-response data (an
-    ``FRDPlant``, a :class:`cloc_jax.FrequencyResponse`, a python-control ``FrequencyResponseData``),
-    else :func:`cloc_jax.as_lti` (errors name ``plant``)."""
+def as_frd(obj, where: str = "plant") -> FRDPlant | None:
+    """Frequency-response data as an :class:`FRDPlant` (an ``FRDPlant``, a
+    :class:`cloc_jax.FrequencyResponse`, a python-control ``FrequencyResponseData``; errors name
+    ``where``), None for anything else."""
     if isinstance(obj, FRDPlant):
         return obj
     if isinstance(obj, FrequencyResponse):
@@ -251,8 +251,15 @@ def as_plant(obj):
         import control
 
         if isinstance(obj, control.FrequencyResponseData):
-            return frd_from_control(obj, "plant")
-    return named_lti("plant", obj)
+            return frd_from_control(obj, where)
+    return None
+
+
+def as_plant(obj):
+    """A plant for :func:`cloc_jax.make_loop`: an :class:`FRDPlant` for frequency-response data
+    (:func:`as_frd`), else :func:`cloc_jax.as_lti` (errors name ``plant``)."""
+    frd = as_frd(obj, "plant")
+    return named_lti("plant", obj) if frd is None else frd
 
 
 def frd_from_control(sys, where: str = "sys", delay=0.0) -> FRDPlant:

@@ -850,7 +850,7 @@ def frequency_response(sys, omega) -> FrequencyResponse:
     ----------
     sys : LTI or anything :func:`as_lti` accepts, or frequency-response data
         The block (its delay included); python-control ``StateSpace``/``TransferFunction``; an
-        :class:`cloc_jax.FRDPlant` or a python-control ``FrequencyResponseData``
+        :class:`cloc_jax.FRDPlant`, a :class:`FrequencyResponse` or a python-control ``FrequencyResponseData``
         (:meth:`cloc_jax.FRDPlant.frequency_response`: interpolated between its grid points, a
         ValueError outside them).
     omega : array_like
@@ -868,15 +868,11 @@ def frequency_response(sys, omega) -> FrequencyResponse:
     >>> round(float(mag[0]), 6), round(float(phase[0]), 6)
     (0.707107, -0.785398)
     """
-    from ._frd import FRDPlant, frd_from_control  # (the data module builds on this one)
+    from ._frd import as_frd  # (the data module builds on this one)
 
-    if isinstance(sys, FRDPlant):
-        return sys.frequency_response(omega)
-    if type(sys).__module__.startswith("control"):
-        import control
-
-        if isinstance(sys, control.FrequencyResponseData):
-            return frd_from_control(sys).frequency_response(omega)
+    frd = as_frd(sys, "sys")
+    if frd is not None:
+        return frd.frequency_response(omega)
     sys = named_lti("sys", sys)
     omega = as_float_array("omega", omega)
     check_finite("omega", omega)

@@ -221,11 +221,12 @@ def pid_step_overshoot(bandwidths_hz=BANDWIDTHS_HZ, step_ms_at_100hz=30.0, n_gri
     """``{"50": overshoot, ...}``: the paper's PID's unit-step overshoot (a fraction) at each
     bandwidth, over ``step_ms_at_100hz * 100/bw`` ms, from the exact linear step response
     ``x(t) = A^-1 (e^{A t} - I) B`` of :func:`cloc_jax.closed_loop` on ``n_grid`` intervals, the
-    largest sample refined by the parabola through it and its neighbours (the PID has no reset:
-    its step is exact; the grid's error on the peak is O((t_end / n_grid)^2))."""
+    peak refined by :func:`cloc_jax._metrics.peak_value` with the exact ``dy/dt = C_y (A x + B)``
+    (the PID has no reset: its step is exact)."""
     import scipy.linalg
 
     from .._closed_loop import closed_loop
+    from .._metrics import peak_value
 
     out = {}
     for b in bandwidths_hz:
@@ -236,17 +237,11 @@ def pid_step_overshoot(bandwidths_hz=BANDWIDTHS_HZ, step_ms_at_100hz=30.0, n_gri
         h = step_ms_at_100hz * 1e-3 * 100.0 / float(b) / n_grid
         phi = scipy.linalg.expm(A * h)
         gam = np.linalg.solve(A, (phi - np.eye(A.shape[0])) @ B)
-        x = np.zeros(A.shape[0])
-        y = np.empty(n_grid + 1)
-        y[0] = dy
+        xs = np.zeros((n_grid + 1, A.shape[0]))
         for k in range(n_grid):
-            x = phi @ x + gam
-            y[k + 1] = cy @ x + dy
-        j = int(np.clip(np.argmax(y), 1, n_grid - 1))
-        y0, y1, y2 = y[j - 1], y[j], y[j + 1]
-        den = y0 - 2 * y1 + y2
-        peak = y1 - 0.125 * (y2 - y0) ** 2 / den if den < 0 else y1
-        out[f"{b:g}"] = float(max(peak - 1.0, 0.0))
+            xs[k + 1] = phi @ xs[k] + gam
+        _, peak = peak_value(h * np.arange(n_grid + 1), xs @ cy + dy, (xs @ A.T + B) @ cy)
+        out[f"{b:g}"] = float(max(float(peak) - 1.0, 0.0))
     return out
 
 

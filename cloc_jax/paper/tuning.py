@@ -170,7 +170,7 @@ def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz
             res = simulate(loop, step(), t_end, t_end / step_n_steps, method=method)
             sm = step_metrics(res)
             trk = {}
-            for f in freqs:  # one sweep per frequency: each gets dt <= dt_track_per_bw / bw
+            for f in freqs:  # one sweep per frequency: each gets dt <= min(dt_track_per_bw / bw, dt_max)
                 spp = int(math.ceil(1.0 / (f * min(dt_track_per_bw / bw, dt_max)) / 8.0 - 1e-9)) * 8
                 sw = sensitivity_sweep(loop, [f], steps_per_period=spp, method=method)
                 trk[f"{f:g}"] = dict(ratio=float(sw.ratio[0]), converged=bool(sw.converged[0]),
