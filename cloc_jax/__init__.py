@@ -44,6 +44,7 @@ from ._reset_element import fore as fore
 
 # loops: a reset controller around a plant, its gain for a bandwidth, its closed-loop state space
 from ._bandwidth import set_bandwidth as set_bandwidth
+from ._bandwidth import set_bandwidths as set_bandwidths
 from ._closed_loop import ClosedLoop as ClosedLoop
 from ._closed_loop import closed_loop as closed_loop
 from ._loop import Loop as Loop

@@ -17,7 +17,7 @@ from ._validate import check_positive, check_scalar, check_type, is_concrete
 _MAG_MIN = 1e-150
 _NOTCH = 1e-6
 
-__all__ = ["set_bandwidth"]
+__all__ = ["set_bandwidth", "set_bandwidths"]
 
 
 def set_bandwidth(loop: Loop, bandwidth_hz) -> Loop:
@@ -47,16 +47,69 @@ def set_bandwidth(loop: Loop, bandwidth_hz) -> Loop:
     check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
     check_scalar("bandwidth_hz", bandwidth_hz)
     check_positive("bandwidth_hz", bandwidth_hz, unit="Hz")
-    w = 2 * jnp.pi * jnp.asarray(bandwidth_hz, jnp.float64)
+    return _with_crossovers(loop, (bandwidth_hz,), "set_bandwidth", "bandwidth_hz")[0]
+
+
+def set_bandwidths(loop: Loop, bandwidths_hz) -> tuple:
+    """``tuple(set_bandwidth(loop, b) for b in bandwidths_hz)``, with ``|L_1|`` at kp = 1 evaluated at
+    all the crossovers in ONE frequency-vectorised call.
+
+    The loops differ in kp alone, so one describing-function evaluation serves them all: traced
+    (inside a tuner's ``jax.grad``), the compiled program holds one copy of the HOSIDF and its
+    derivative instead of one per bandwidth.
+
+    Parameters
+    ----------
+    loop : Loop
+    bandwidths_hz : sequence of float
+        Crossover frequencies in Hz, each finite and > 0; at least one.
+
+    Returns
+    -------
+    tuple of Loop
+        One loop per bandwidth, in order.
+
+    Raises
+    ------
+    TypeError
+        ``loop`` is not a :class:`cloc_jax.Loop`.
+    ValueError
+        An empty ``bandwidths_hz``, a bandwidth that is not a finite number > 0, or one where no
+        finite kp puts the crossover (as :func:`set_bandwidth`).
+
+    Examples
+    --------
+    >>> import jax; jax.config.update("jax_enable_x64", True)
+    >>> import cloc_jax
+    >>> lp = cloc_jax.paper_example("pid", 100.0)
+    >>> a, b = cloc_jax.set_bandwidths(lp, [50.0, 200.0])
+    >>> round(float(abs(a.hosidf(2 * 3.141592653589793 * 50.0))), 12)
+    1.0
+    """
+    check_type("loop", loop, Loop, "build it with cloc_jax.make_loop")
+    bws = tuple(bandwidths_hz) if np.ndim(bandwidths_hz) else (bandwidths_hz,)
+    if not bws:
+        raise ValueError("set_bandwidths: bandwidths_hz must hold at least one bandwidth (Hz, > 0)")
+    for b in bws:
+        check_scalar("bandwidths_hz", b)
+        check_positive("bandwidths_hz", b, unit="Hz")
+    return _with_crossovers(loop, bws, "set_bandwidths", "bandwidths_hz")
+
+
+def _with_crossovers(loop, bws, who, what):
+    """The loops with kp = 1/|L_1(j 2 pi b)| at kp = 1, one vectorised evaluation for all ``bws``."""
+    w = 2 * jnp.pi * jnp.stack([jnp.asarray(b, jnp.float64) for b in bws])
     unit = loop.replace(kp=jnp.asarray(1.0))
-    mag = jnp.abs(open_loop_hosidf_compiled(unit, w, 1))
-    if is_concrete(mag):
-        m = float(mag)
+    mags = jnp.abs(open_loop_hosidf_compiled(unit, w, 1))
+    if is_concrete(mags):
+        ms, wc = np.asarray(mags), np.asarray(w)
         # a zero on the imaginary axis up to rounding: |L_1| a million times below its values 1 % away
-        near = np.abs(np.asarray(open_loop_hosidf_compiled(unit, float(w) * np.array([0.99, 1.01]), 1)))
-        if not (np.isfinite(m) and m > _MAG_MIN and m > _NOTCH * np.min(near)):
-            raise ValueError(
-                f"set_bandwidth: |L_1| at kp = 1 is {m:.3g} at {float(bandwidth_hz):g} Hz (a zero of the loop on the "
-                "imaginary axis, or a pole, there): no finite kp > 0 puts the gain crossover at that bandwidth; "
-                "choose another bandwidth_hz")
-    return loop.replace(kp=1.0 / mag)
+        near = np.abs(np.asarray(open_loop_hosidf_compiled(unit, np.concatenate([0.99 * wc, 1.01 * wc]), 1)))
+        near = np.minimum(near[: wc.size], near[wc.size:])
+        for m, lo, b in zip(ms, near, bws):
+            if not (np.isfinite(m) and m > _MAG_MIN and m > _NOTCH * lo):
+                raise ValueError(
+                    f"{who}: |L_1| at kp = 1 is {m:.3g} at {float(b):g} Hz (a zero of the loop on the "
+                    "imaginary axis, or a pole, there): no finite kp > 0 puts the gain crossover at that bandwidth; "
+                    f"choose another {what}")
+    return tuple(loop.replace(kp=1.0 / mags[i]) for i in range(len(bws)))

@@ -127,3 +127,31 @@ def test_phase_margin_and_hosidf_share_one_program_per_loop_structure():
     with backend_compiles() as names:
         cj.phase_margin(weak_small)
     assert names == []
+
+
+def test_set_bandwidths_equals_set_bandwidth_per_bandwidth_values_and_gradients():
+    """One vectorised DF evaluation for several crossovers: the same kp as one set_bandwidth call per
+    bandwidth, |L_1| = 1 at each crossover, and the same gradient when traced."""
+    import jax.numpy as jnp
+
+    from cloc_jax.paper.design import paper_cloc
+
+    bws = (50.0, 100.0, 200.0)
+    loop = paper_cloc(None, M=8, N=8)
+    many = cj.set_bandwidths(loop, bws)
+    for lp, bw in zip(many, bws):
+        one = cj.set_bandwidth(loop, bw)
+        assert float(lp.kp) == pytest.approx(float(one.kp), rel=1e-13)
+        assert abs(complex(cj.open_loop_hosidf(lp, 2 * np.pi * bw))) == pytest.approx(1.0, abs=1e-12)
+
+    def total(zeta, vectorised):
+        lp = paper_cloc(None, M=8, N=8, zeta=zeta)
+        loops = cj.set_bandwidths(lp, bws) if vectorised else [cj.set_bandwidth(lp, b) for b in bws]
+        return sum(jnp.log(l.kp) for l in loops)
+
+    g_many = jax.grad(total)(3.3, True)
+    g_one = jax.grad(total)(3.3, False)
+    assert float(g_many) == pytest.approx(float(g_one), rel=1e-10)
+    h = 1e-5  # and against central differences of the value
+    fd = (float(total(3.3 + h, True)) - float(total(3.3 - h, True))) / (2 * h)
+    assert float(g_many) == pytest.approx(fd, rel=1e-6)

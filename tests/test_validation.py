@@ -90,6 +90,8 @@ def _cases(d):
     yield "omega", "> 0", lambda: cj.hbeta_test(loop, omega=[0.0, 1.0])
     yield "omega", "> 0", lambda: cj.hbeta_curves(loop, [0.0, 1.0])
     yield "bandwidth_hz", "> 0", lambda: cj.set_bandwidth(loop, 0.0)
+    yield "bandwidths_hz", "> 0", lambda: cj.set_bandwidths(loop, [50.0, -1.0])
+    yield "bandwidths_hz", "at least one", lambda: cj.set_bandwidths(loop, [])
     yield "controller", "'pid' or 'cloc'", lambda: cj.paper_example("lqr")
     yield "bandwidth_hz", "> 0", lambda: cj.paper_example("pid", bandwidth_hz=-5.0)
     yield "omega", "finite", lambda: cj.to_frd([1.0, 2.0], [1.0, NAN])

@@ -298,14 +298,15 @@ class ConfigBuilder:
         return lp
 
     def __call__(self, p):
-        from .. import set_bandwidth
+        from .. import set_bandwidth, set_bandwidths
 
         lp = self.loop(p)
         if self.bandwidths is None:
             return lp
         if self.single:
             return set_bandwidth(lp, self.bandwidths[0])
-        return {f"{b:g}": set_bandwidth(lp, b) for b in self.bandwidths}
+        # one frequency-vectorised DF evaluation for every bandwidth (one copy in a traced gradient)
+        return dict(zip((f"{b:g}" for b in self.bandwidths), set_bandwidths(lp, self.bandwidths)))
 
     def param_names(self) -> tuple:
         """``(required, optional)`` parameter names the structure reads."""

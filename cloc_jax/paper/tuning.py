@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._bandwidth import set_bandwidth
+from .._bandwidth import set_bandwidths
 from .._lti import named_lti
 from .._margins import phase_margin
 from .._tune_loop import tune_loop
@@ -139,7 +139,8 @@ class _PaperCLOCBuilder:
             loop = loop.replace(plant=self.plant)
         if self.bandwidths is None:
             return loop
-        return {f"{b:g}": set_bandwidth(loop, b) for b in self.bandwidths}
+        # one frequency-vectorised DF evaluation for every bandwidth (one copy in a traced gradient)
+        return dict(zip((f"{b:g}" for b in self.bandwidths), set_bandwidths(loop, self.bandwidths)))
 
 
 def measure_paper_loops(loops: Mapping, *, track_fractions=(0.05, 0.1), track_hz=(1.0,), step_ms_at_100hz=30.0,
