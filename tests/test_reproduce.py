@@ -279,3 +279,31 @@ def test_report_writing_is_atomic_and_json_clean(tmp_path):
     assert json.loads((tmp_path / "r.json").read_text()) == {"a": 1.5, "b": [1, 2], "c": None, "d": [True]}
     assert [p for p in os.listdir(tmp_path) if p.startswith(".tmp")] == []
     assert to_jsonable({"x": complex(1, 2)}) == {"x": {"re": 1.0, "im": 2.0}}
+
+
+def test_tradeoff_stage_numbers_agree_with_the_other_stages_and_exact_values(run):
+    """The targets table: the PID's simulated peak at each bandwidth is the exact max |1/(1+L)| of a
+    linear loop (dense numpy grid); the tuned design's verdicts agree with the step and margin stages."""
+    from cloc_jax.paper.stages.tradeoffs import TARGETS
+
+    _, rep = run
+    tr = rep["tradeoffs"]
+    assert set(tr["targets"]) == {tid for tid, _, _ in TARGETS}
+    assert {"pid", "printed", "tuned"} <= set(tr["designs"])
+    for bw in ("50", "100", "200"):
+        pid = cj.paper_example("pid", float(bw))
+        f = np.geomspace(0.5 * float(bw), 2.0 * float(bw), 4001)
+        S = np.abs(1 / (1 + np.asarray(cj.open_loop_hosidf(pid, 2 * np.pi * f, 1))))
+        pk = tr["designs"]["pid"]["peak"][bw]
+        s_at = float(np.abs(1 / (1 + np.asarray(cj.open_loop_hosidf(pid, 2 * np.pi * np.array([pk["peak_hz"]]), 1))))[0])
+        assert pk["peak"] == pytest.approx(s_at, rel=3e-3), bw  # the simulated ratio is |S| where it was found
+        assert S.max() * (1 - 0.05) <= pk["peak"] <= S.max() * (1 + 3e-3), bw  # and near the exact maximum
+    # the tuned design's stored measurements are its own: same phase margins as the margins stage
+    for bw in ("50", "100", "200"):
+        assert tr["designs"]["tuned"]["measured"][bw]["phase_margin_deg"] == pytest.approx(
+            rep["margins"]["tuned"][bw]["pm_deg"], abs=1e-6)
+    pid_os = {bw: rep["step"]["pid"][bw]["overshoot"] for bw in ("50", "100", "200")}
+    lower = all(tr["designs"]["tuned"]["measured"][bw]["overshoot"] < pid_os[bw] for bw in pid_os)
+    assert tr["targets"]["os-below-pid"]["tuned"]["holds"] is lower
+    md = (run[0] / "report.md").read_text()
+    assert "## Tuning targets and trade-offs" in md

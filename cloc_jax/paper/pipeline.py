@@ -8,10 +8,12 @@ that raises is recorded in ``report["stages"]`` and the others still run.
 
 Controller variants (``report["variants"]``): ``pid``; ``cloc``, the printed CLOC with the
 default kappa rule (:func:`cloc_jax.default_kappa`, 1.62 at gamma = 0); ``cloc_k1``, printed
-with kappa = 1; ``tuned``, the CLOC retuned by the project's loop tuner (:func:`cloc_jax.tune_paper_cloc`:
-gradient descent on a describing-function objective, low-frequency tracking error at the
-three bandwidths and phase-margin floors, checked with the hard-reset simulator; its result
-ships with the package, :data:`BUILTIN_TUNED`). The CgLp tuner
+with kappa = 1; ``tuned``, the CLOC retuned by the project's loop tuner (:func:`cloc_jax.tune_paper_cloc`,
+stage ``"simulated"``: gradient descent through the simulator on tracking, sensitivity peak,
+overshoot, chatter, stability and phase margin at the three bandwidths, checked with the
+hard-reset simulator; its result ships with the package, :data:`BUILTIN_TUNED`). The stage
+``tradeoffs`` sets it beside the trade-off designs (:mod:`cloc_jax.paper.tradeoffs`: the same run
+with one target weighted up) on every tuning target. The CgLp tuner
 (:func:`cloc_jax.tune_cglp`) is also run on the example's own target, s^(0.3j) on
 [omega_l, omega_h], and its approximation metrics are reported. The paper omits kappa; the
 two printed choices show what depends on it.

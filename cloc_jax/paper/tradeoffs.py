@@ -1,0 +1,66 @@
+"""The trade-off designs: the paper's CLOC tuned with one target weighted up, beside the built-in result.
+
+The built-in tuned CLOC (:data:`cloc_jax.paper.tuned.BUILTIN_TUNED`) is one compromise of the
+simulated objective (:func:`cloc_jax.paper.objectives.paper_objective`). Where a target cannot be met
+together with the others, the report shows the trade-off: the best design found for that target
+(the same tuning run with that target's term weighted up, :data:`TRADEOFF_DESIGNS`) and what the
+other targets become for it. ``python -m benchmarks.tune_paper_tradeoffs`` tunes them and writes
+:data:`BUILTIN_TRADEOFFS`; the report's ``tradeoffs`` stage measures them again with the hard-reset
+simulator (:mod:`cloc_jax.paper.stages.tradeoffs`).
+"""
+
+from __future__ import annotations
+
+import os
+
+from .._checkpoint import read_json
+from .tuned import tuned_params
+
+__all__ = ["TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs"]
+
+#: name -> (the target it favours, the weights of :func:`cloc_jax.paper.objectives.paper_objective`
+#: that differ from :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`). Same seed, steps and
+#: learning rate as the built-in result.
+TRADEOFF_DESIGNS = {
+    "few_resets": ("resets per period in steady sine tracking at most 4", {"chatter": 5.0}),
+    "tracking": ("||e||/||r|| at 1 Hz and bw/20 below the printed CLOC's", {"tracking": 12.0}),
+    "peak": ("simulated sensitivity peak below the PID's at every bandwidth", {"peak": 12.0}),
+}
+
+#: Path of the trade-off designs shipped with the package (module docstring).
+BUILTIN_TRADEOFFS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data",
+                                 "tradeoff_paper_cloc.json")
+
+
+def load_tradeoffs(path=BUILTIN_TRADEOFFS) -> dict:
+    """``{name: {"favours": str, "weights": dict, "params": dict, ...}}`` from a trade-off file, each
+    ``params`` checked by :func:`cloc_jax.paper.tuned.tuned_params`; ``{}`` when ``path`` does not exist.
+
+    Parameters
+    ----------
+    path : path
+        A file written by ``python -m benchmarks.tune_paper_tradeoffs``; default the shipped one,
+        :data:`BUILTIN_TRADEOFFS`.
+
+    Returns
+    -------
+    dict
+        Design name -> its record (``favours``, ``weights``, ``params``, ``measured``, ``command``, ...).
+
+    Raises
+    ------
+    ValueError
+        A file without ``designs``, or a design whose parameters are missing or out of range.
+    """
+    if not os.path.exists(path):
+        return {}
+    d = read_json(path)
+    designs = d.get("designs") if isinstance(d, dict) else None
+    if not isinstance(designs, dict):
+        raise ValueError(f"{path}: expected {{'designs': {{name: {{'params': ...}}}}}}")
+    out = {}
+    for name, rec in designs.items():
+        if not isinstance(rec, dict):
+            raise ValueError(f"{path}: design {name!r} is not a mapping")
+        out[str(name)] = dict(rec, params=tuned_params(rec, f"{path}: design {name!r}"))
+    return out
