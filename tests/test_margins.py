@@ -149,9 +149,10 @@ def test_set_bandwidths_equals_set_bandwidth_per_bandwidth_values_and_gradients(
         loops = cj.set_bandwidths(lp, bws) if vectorised else [cj.set_bandwidth(lp, b) for b in bws]
         return sum(jnp.log(l.kp) for l in loops)
 
-    g_many = jax.grad(total)(3.3, True)
-    g_one = jax.grad(total)(3.3, False)
+    many = jax.jit(jax.value_and_grad(lambda z: total(z, True)))  # one program: the value and the slope
+    _, g_many = many(3.3)
+    g_one = jax.jit(jax.grad(lambda z: total(z, False)))(3.3)
     assert float(g_many) == pytest.approx(float(g_one), rel=1e-10)
     h = 1e-5  # and against central differences of the value
-    fd = (float(total(3.3 + h, True)) - float(total(3.3 - h, True))) / (2 * h)
+    fd = (float(many(3.3 + h)[0]) - float(many(3.3 - h)[0])) / (2 * h)
     assert float(g_many) == pytest.approx(fd, rel=1e-6)
