@@ -129,3 +129,45 @@ def test_shipped_tradeoff_designs_are_current():
             pm = float(cj.phase_margin(loops[bw]).pm_deg)
             assert math.isclose(pm, rec["measured"][bw]["phase_margin_deg"], abs_tol=1e-6), (name, bw)
             assert np.isfinite(rec["measured"][bw]["overshoot"])
+
+
+def test_stage_uses_a_stored_record_only_when_it_belongs_to_the_parameters(monkeypatch):
+    """A stored measurement whose phase margins are not those of the design's parameters (a stale
+    file) is measured again; a matching one is used as stored. The measurement and the peak sweeps
+    are replaced by stand-ins here (they are tested on their own)."""
+    import types
+
+    from cloc_jax.paper import tuning
+    from cloc_jax.paper.context import Settings, Variant
+    from cloc_jax.paper.stages import tradeoffs as T
+    from cloc_jax.paper.tuned import BUILTIN_TUNED
+
+    stored = json.loads(open(BUILTIN_TUNED).read())["measured"]
+    stale = json.loads(json.dumps(stored["tuned"]))
+    stale["100"]["phase_margin_deg"] += 1.0  # as if the parameters had changed since
+    calls = []
+
+    def fake_measure(loops, **kw):
+        calls.append(kw)
+        return json.loads(json.dumps(stored["printed"]))
+
+    monkeypatch.setattr(tuning, "measure_paper_loops", fake_measure)
+    monkeypatch.setattr(T, "_peak", lambda loop, bw, ctx, nb: dict(peak=1.0, peak_hz=bw, peak_rel_accuracy=0.0))
+    monkeypatch.setattr(T, "_peak_bits", lambda loops, ctx, nb: 20)
+    from cloc_jax.paper.tuned import load_tuned
+
+    params = load_tuned(BUILTIN_TUNED)
+    from cloc_jax.paper.design import paper_cloc
+
+    variants = {"cloc": Variant("cloc", "printed", lambda bw: cj.paper_example("cloc", bw), printed_cloc_params(), "C3"),
+                "tuned": Variant("tuned", "tuned", lambda bw: paper_cloc(bw, **params), params, "C2")}
+    for record, expect_calls in ((dict(stored, tuned=stale), 1), (stored, 0)):
+        calls.clear()
+        ctx = types.SimpleNamespace(variants=variants, settings=Settings.quick_settings(),
+                                    results={"tuned": {"tuner_record": {"measured": record}}})
+        monkeypatch.setattr("cloc_jax.paper.tradeoffs.load_tradeoffs", lambda path: {})
+        out = T.stage_tradeoffs(ctx)
+        assert len(calls) == expect_calls
+        src = out["designs"]["tuned"]["source"]
+        assert src.startswith("measured in this run") if expect_calls else src.startswith("stored"), src
+        assert out["designs"]["pid"]["source"].startswith("stored")
