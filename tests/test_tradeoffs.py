@@ -161,7 +161,8 @@ def test_stage_uses_a_stored_record_only_when_it_belongs_to_the_parameters(monke
 
     variants = {"cloc": Variant("cloc", "printed", lambda bw: cj.paper_example("cloc", bw), printed_cloc_params(), "C3"),
                 "tuned": Variant("tuned", "tuned", lambda bw: paper_cloc(bw, **params), params, "C2")}
-    for record, expect_calls in ((dict(stored, tuned=stale), 1), (stored, 0)):
+    # a tuned file without the references' records (e.g. --tuned FILE): the shipped ones serve
+    for record, expect_calls in ((dict(stored, tuned=stale), 1), (stored, 0), (dict(tuned=stored["tuned"]), 0)):
         calls.clear()
         ctx = types.SimpleNamespace(variants=variants, settings=Settings.quick_settings(),
                                     results={"tuned": {"tuner_record": {"measured": record}}})
@@ -171,3 +172,4 @@ def test_stage_uses_a_stored_record_only_when_it_belongs_to_the_parameters(monke
         src = out["designs"]["tuned"]["source"]
         assert src.startswith("measured in this run") if expect_calls else src.startswith("stored"), src
         assert out["designs"]["pid"]["source"].startswith("stored")
+        assert out["designs"]["printed"]["source"].startswith("stored")

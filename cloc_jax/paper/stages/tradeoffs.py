@@ -157,6 +157,17 @@ def best_designs(targets: dict, candidates, of="tuned") -> dict:
     return out
 
 
+def _builtin_record() -> dict:
+    """The built-in tuned CLOC's file (its ``measured`` holds the PID's and the printed CLOC's too)."""
+    from ..._checkpoint import read_json
+    from ..tuned import BUILTIN_TUNED
+
+    try:
+        return read_json(BUILTIN_TUNED)
+    except (OSError, ValueError):
+        return {}
+
+
 def _pm_matches(loops, measured) -> bool:
     from ..._margins import phase_margin
 
@@ -201,7 +212,10 @@ def stage_tradeoffs(ctx: Context) -> dict:
     if "tuned" not in ctx.variants:
         raise MissingDependency("no tuned variant (stage 'tuned' did not run)")
     s = ctx.settings
-    stored = get(ctx.results, "tuned", "tuner_record", "measured") or {}
+    stored = dict(get(ctx.results, "tuned", "tuner_record", "measured") or {})
+    for ref in ("pid", "printed"):  # the references do not depend on the tuned variant: the shipped record
+        if ref not in stored:
+            stored[ref] = get(_builtin_record(), "measured", ref)
     build = paper_cloc_builder()
     designs = {
         "pid": dict(label="PID", params={}, loops={b: paper_example("pid", float(b)) for b in _BWS},
