@@ -418,3 +418,22 @@ def render_markdown(results: Sequence[dict], machine: dict, *, command: str = ""
         if res.get("skipped"):
             lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def git_commit() -> str | None:
+    """The repository's commit (with ``+dirty`` when the tracked files differ from it), or None
+    outside a git checkout. A tuning run's result depends on the exact floating-point path (a
+    1e-12 change of the objective can end the simulated tuning run at another design), so results
+    record the code that produced them."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None

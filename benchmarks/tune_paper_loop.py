@@ -81,9 +81,11 @@ def main(argv=None) -> int:
     import numpy
     import optax
 
+    from ._harness import git_commit
+
     res["machine"] = dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
                           numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
-                          cpu_count=os.cpu_count(), load_avg_at_end=list(os.getloadavg()))
+                          cpu_count=os.cpu_count(), load_avg_at_end=list(os.getloadavg()), git_commit=git_commit())
     res["wall_total_s"] = time.perf_counter() - t0
     atomic_write_json(args.out, res)
     print(f"[tune_paper_loop] wrote {args.out}", file=sys.stderr)

@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     from cloc_jax.paper.tradeoffs import BUILTIN_TRADEOFFS, TRADEOFF_DESIGNS
     from cloc_jax.paper.tuning import measure_paper_loops, paper_cloc_builder
 
+    from ._harness import git_commit
+
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tune_paper_tradeoffs", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", choices=sorted(TRADEOFF_DESIGNS), default=None)
     ap.add_argument("--steps", type=int, default=None, help="Adam steps (default: the simulated stage's, 150)")
@@ -62,7 +64,7 @@ def main(argv=None) -> int:
         doc = dict(designs=designs,
                    machine=dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
                                 numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
-                                cpu_count=os.cpu_count()),
+                                cpu_count=os.cpu_count(), git_commit=git_commit()),
                    note="each design: the built-in simulated tuning run (seed, steps, learning rate) with the "
                         "weights shown; 'measured': measure_paper_loops at dt <= 1e-5 s (hard reset)")
         atomic_write_json(args.out, doc)
