@@ -3,7 +3,7 @@
     python -m benchmarks.tune_paper_tradeoffs [--only NAME ...] [--steps N] [--seed S] [--out FILE.json]
 
 For each design of :data:`cloc_jax.paper.tradeoffs.TRADEOFF_DESIGNS`: :func:`cloc_jax.tune_paper_cloc`
-(stage ``"simulated"``, the built-in result's seed, steps and learning rate, the design's weights),
+(stage ``"simulated"``, the built-in result's steps and learning rate, the design's weights and seed),
 then its three loops measured with the hard-reset simulator (:func:`measure_paper_loops`, dt <= 1e-5 s).
 The file is written atomically after every design (a stopped run keeps the finished ones; a rerun
 with ``--only`` replaces those designs and keeps the others). Default output: the package's
@@ -37,14 +37,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tune_paper_tradeoffs", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", choices=sorted(TRADEOFF_DESIGNS), default=None)
     ap.add_argument("--steps", type=int, default=None, help="Adam steps (default: the simulated stage's, 150)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=None, help="override every design's seed")
     ap.add_argument("--out", type=Path, default=Path(BUILTIN_TRADEOFFS))
     args = ap.parse_args(argv)
     command = "python -m benchmarks.tune_paper_tradeoffs " + " ".join(argv if argv is not None else sys.argv[1:])
     doc = read_json(args.out) if args.out.exists() else {}
     designs = dict(doc.get("designs", {})) if isinstance(doc, dict) else {}
     for name in args.only or list(TRADEOFF_DESIGNS):
-        favours, weights = TRADEOFF_DESIGNS[name]
+        favours, weights, seed = TRADEOFF_DESIGNS[name]
+        seed = seed if args.seed is None else args.seed
         t0 = time.perf_counter()
 
         def progress(step, steps, loss, name=name):
@@ -52,12 +53,12 @@ def main(argv=None) -> int:
                   f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
         res = cloc_jax.tune_paper_cloc(args.steps, stage="simulated", weights=weights, measure=False,
-                                       callback=progress, seed=args.seed)
+                                       callback=progress, seed=seed)
         t1 = time.perf_counter()
         measured = measure_paper_loops(paper_cloc_builder()(res["params"]))
         keep = ("params", "start", "loss", "start_loss", "terms", "start_terms", "history", "steps", "status", "free",
                 "bounds", "objective", "anneal", "wall_tune_s")
-        designs[name] = dict(favours=favours, weights=weights, seed=args.seed, **{k: res[k] for k in keep},
+        designs[name] = dict(favours=favours, weights=weights, seed=seed, **{k: res[k] for k in keep},
                              measured=measured, wall_measure_s=time.perf_counter() - t1,
                              wall_s=time.perf_counter() - t0, command=command,
                              load_avg_at_end=list(os.getloadavg()))
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
                    machine=dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
                                 numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
                                 cpu_count=os.cpu_count(), git_commit=git_commit()),
-                   note="each design: the built-in simulated tuning run (seed, steps, learning rate) with the "
+                   note="each design: the built-in simulated tuning run (steps, learning rate) with the seed and "
                         "weights shown; 'measured': measure_paper_loops at dt <= 1e-5 s (hard reset)")
         atomic_write_json(args.out, doc)
         m = measured

@@ -122,8 +122,8 @@ def test_shipped_tradeoff_designs_are_current():
     assert set(d) == set(TRADEOFF_DESIGNS)
     build = paper_cloc_builder()
     for name, rec in d.items():
-        favours, weights = TRADEOFF_DESIGNS[name]
-        assert rec["favours"] == favours and rec["weights"] == weights, name
+        favours, weights, seed = TRADEOFF_DESIGNS[name]
+        assert rec["favours"] == favours and rec["weights"] == weights and rec["seed"] == seed, name
         loops = build({k: v for k, v in rec["params"].items() if k not in ("M", "N")})
         for bw in BWS:
             pm = float(cj.phase_margin(loops[bw]).pm_deg)

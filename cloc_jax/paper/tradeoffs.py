@@ -3,8 +3,8 @@
 The built-in tuned CLOC (:data:`cloc_jax.paper.tuned.BUILTIN_TUNED`) is one compromise of the
 simulated objective (:func:`cloc_jax.paper.objectives.paper_objective`). Where a target cannot be met
 together with the others, the report shows the trade-off: the best design found for that target
-(the same tuning run with that target's term weighted up, :data:`TRADEOFF_DESIGNS`) and what the
-other targets become for it. ``python -m benchmarks.tune_paper_tradeoffs`` tunes them and writes
+(the same tuning run with that target's term weighted up, or with another seed,
+:data:`TRADEOFF_DESIGNS`) and what the other targets become for it. ``python -m benchmarks.tune_paper_tradeoffs`` tunes them and writes
 :data:`BUILTIN_TRADEOFFS`; the report's ``tradeoffs`` stage measures them again with the hard-reset
 simulator (:mod:`cloc_jax.paper.stages.tradeoffs`).
 """
@@ -19,12 +19,15 @@ from .tuned import tuned_params
 __all__ = ["TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs"]
 
 #: name -> (the target it favours, the weights of :func:`cloc_jax.paper.objectives.paper_objective`
-#: that differ from :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`). Same seed, steps and
-#: learning rate as the built-in result.
+#: that differ from :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`, the seed). Same steps and
+#: learning rate as the built-in result; ``few_resets_seed3`` is the built-in run's objective with
+#: another seed (the run's outcome depends on its start: the four starts of seed 3 end with few
+#: resets and low overshoot, at the price of tracking).
 TRADEOFF_DESIGNS = {
-    "few_resets": ("resets per period in steady sine tracking at most 4", {"chatter": 5.0}),
-    "tracking": ("||e||/||r|| at 1 Hz and bw/20 below the printed CLOC's", {"tracking": 12.0}),
-    "peak": ("simulated sensitivity peak below the PID's at every bandwidth", {"peak": 12.0}),
+    "few_resets": ("resets per period in steady sine tracking at most 4", {"chatter": 5.0}, 0),
+    "tracking": ("||e||/||r|| at 1 Hz and bw/20 below the printed CLOC's", {"tracking": 12.0}, 0),
+    "peak": ("simulated sensitivity peak below the PID's at every bandwidth", {"peak": 12.0}, 0),
+    "few_resets_seed3": ("at most 4 resets per period with the overshoot below the PID's", {}, 3),
 }
 
 #: Path of the trade-off designs shipped with the package (module docstring).

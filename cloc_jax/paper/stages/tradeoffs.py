@@ -8,7 +8,7 @@ at least the PID's, lower low-frequency tracking error, lower peak, base linear 
 omega_r each moved at least 5 %).
 
 Designs: the PID, the printed CLOC, the tuned variant and the trade-off designs
-(:mod:`cloc_jax.paper.tradeoffs`: the tuning run with one target's term weighted up). Their
+(:mod:`cloc_jax.paper.tradeoffs`: the tuning run with one target's term weighted up, or another seed). Their
 hard-reset measurements (:func:`cloc_jax.paper.tuning.measure_paper_loops`: DF phase margin, step
 overshoot, tracking ratios and resets per period at dt <= 1e-5 s) are read from the files that ship
 them, after a check that the stored phase margins are those of the stored parameters (a stale record
@@ -228,6 +228,7 @@ def stage_tradeoffs(ctx: Context) -> dict:
     for name, rec in load_tradeoffs(BUILTIN_TRADEOFFS).items():
         p = {k: v for k, v in rec["params"].items() if k not in ("M", "N")}
         designs[name] = dict(label=f"trade-off: {name}", favours=rec.get("favours"), weights=rec.get("weights"),
+                             seed=rec.get("seed"),
                              params=rec["params"], loops=build(p), measured=rec.get("measured"),
                              command=rec.get("command"))
     kw = {} if not s.quick else dict(step_n_steps=s.step_n_steps, dt_max=1e-4)
@@ -258,7 +259,7 @@ def tradeoffs_section(report: dict) -> list:
     L = ["## Tuning targets and trade-offs\n",
          "Each design measured with the hard-reset simulator at 50/100/200 Hz (sources below); a cell is "
          "'yes'/'no' and the measured value. Trade-off designs: the built-in tuning run with one term "
-         "weighted up (`cloc_jax.paper.tradeoffs`).\n",
+         "weighted up, or with another seed (`cloc_jax.paper.tradeoffs`).\n",
          "| target | " + " | ".join(escape(designs[n]["label"]) for n in names) + " |",
          "|---|" + "---|" * len(names)]
     for tid, row in targets.items():
@@ -278,7 +279,8 @@ def tradeoffs_section(report: dict) -> list:
                      + (f"; it misses {'; '.join(lost)}" if lost else "; it misses nothing else") + ".")
         L.append("")
     L.append("Sources: " + "; ".join(f"{escape(d['label'])}: {escape(d.get('source', ''))}"
-                                      + (f" (`{escape(d['command'].strip())}`, weights {escape(d.get('weights'))})"
+                                      + (f" (`{escape(d['command'].strip())}`, weights {escape(d.get('weights'))}, "
+                                         f"seed {d.get('seed')})"
                                          if d.get("command") else "") for d in designs.values()) + ".\n")
     return L
 
