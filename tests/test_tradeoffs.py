@@ -85,6 +85,14 @@ def test_best_design_per_missed_target_and_what_it_costs():
     assert b["track-below-printed"]["best"] == "track"
     assert b["track-below-printed"]["misses"] == ["pm100-pid", "resets-le-4"]
     assert b["moved-5pct"]["best"] in ("few", "track") and b["moved-5pct"]["holds"] is True
+    # of two designs that meet a target equally well, the one that misses fewer others is the best
+    for bw in BWS:
+        for v in D["track"]["measured"][bw]["tracking"].values():
+            v["resets_per_period"] = 4
+    t2 = evaluate_targets(D)
+    assert t2["resets-le-4"]["track"]["score"] == t2["resets-le-4"]["few"]["score"] == 4
+    b2 = best_designs(t2, ["tuned", "few", "track"])
+    assert b2["resets-le-4"]["best"] == "track" and b2["resets-le-4"]["misses"] == ["pm100-pid"]
     # without alternatives the tuned design is its own best, and still misses
     b1 = best_designs(t, ["tuned"])
     assert b1["resets-le-4"] == dict(best="tuned", holds=False, score=6.0,

@@ -143,7 +143,13 @@ def evaluate_targets(designs: dict) -> dict:
 
 
 def best_designs(targets: dict, candidates, of="tuned") -> dict:
-    """For each target ``of`` misses: the candidate with the lowest score and the targets it misses."""
+    """For each target ``of`` misses: the best candidate for it and the targets that candidate misses.
+
+    The best is, among the candidates that meet the target, the one that misses the fewest other
+    targets (then the lowest score); when none meets it, the one with the lowest score."""
+    def misses(c):
+        return [t for t, r in targets.items() if c in r and not r[c]["holds"]]
+
     out = {}
     for tid, row in targets.items():
         if of not in row or row[of]["holds"]:
@@ -151,9 +157,10 @@ def best_designs(targets: dict, candidates, of="tuned") -> dict:
         have = [c for c in candidates if c in row]
         if not have:
             continue
-        best = min(have, key=lambda c: row[c]["score"])
-        misses = [t for t, r in targets.items() if best in r and not r[best]["holds"]]
-        out[tid] = dict(best=best, holds=row[best]["holds"], score=row[best]["score"], misses=misses)
+        meet = [c for c in have if row[c]["holds"]]
+        best = (min(meet, key=lambda c: (len(misses(c)), row[c]["score"])) if meet
+                else min(have, key=lambda c: row[c]["score"]))
+        out[tid] = dict(best=best, holds=row[best]["holds"], score=row[best]["score"], misses=misses(best))
     return out
 
 
