@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -78,14 +77,12 @@ def main(argv=None) -> int:
             args.figure = DEFAULT_OUT.with_suffix(".png")
         args.out = Path(BUILTIN_TUNED)
     res["command"] = "python -m benchmarks.tune_paper_loop " + " ".join(argv if argv is not None else sys.argv[1:])
-    import numpy
     import optax
 
-    from ._harness import git_commit
+    from ._harness import machine_info
 
-    res["machine"] = dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
-                          numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
-                          cpu_count=os.cpu_count(), load_avg_at_end=list(os.getloadavg()), git_commit=git_commit())
+    res["machine"] = dict(machine_info(), optax=optax.__version__, cloc_jax=cloc_jax.__version__,
+                          load_avg_at_end=list(os.getloadavg()))
     res["wall_total_s"] = time.perf_counter() - t0
     atomic_write_json(args.out, res)
     print(f"[tune_paper_loop] wrote {args.out}", file=sys.stderr)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -24,7 +23,6 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    import numpy
     import optax
 
     import cloc_jax
@@ -32,7 +30,7 @@ def main(argv=None) -> int:
     from cloc_jax.paper.tradeoffs import BUILTIN_TRADEOFFS, TRADEOFF_DESIGNS
     from cloc_jax.paper.tuning import measure_paper_loops, paper_cloc_builder
 
-    from ._harness import git_commit
+    from ._harness import machine_info
 
     ap = argparse.ArgumentParser(prog="python -m benchmarks.tune_paper_tradeoffs", description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", choices=sorted(TRADEOFF_DESIGNS), default=None)
@@ -48,7 +46,7 @@ def main(argv=None) -> int:
         seed = seed if args.seed is None else args.seed
         t0 = time.perf_counter()
 
-        def progress(step, steps, loss, name=name):
+        def progress(step, steps, loss, name=name, t0=t0):
             print(f"[tune_paper_tradeoffs] {name}: step {step}/{steps} loss {loss:.6g} "
                   f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
@@ -62,10 +60,7 @@ def main(argv=None) -> int:
                              measured=measured, wall_measure_s=time.perf_counter() - t1,
                              wall_s=time.perf_counter() - t0, command=command,
                              load_avg_at_end=list(os.getloadavg()))
-        doc = dict(designs=designs,
-                   machine=dict(platform=platform.platform(), python=platform.python_version(), jax=jax.__version__,
-                                numpy=numpy.__version__, optax=optax.__version__, cloc_jax=cloc_jax.__version__,
-                                cpu_count=os.cpu_count(), git_commit=git_commit()),
+        doc = dict(designs=designs, machine=dict(machine_info(), optax=optax.__version__, cloc_jax=cloc_jax.__version__),
                    note="each design: the built-in simulated tuning run (steps, learning rate) with the seed and "
                         "weights shown; 'measured': measure_paper_loops at dt <= 1e-5 s (hard reset)")
         atomic_write_json(args.out, doc)
