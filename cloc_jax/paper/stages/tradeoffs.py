@@ -220,9 +220,10 @@ def stage_tradeoffs(ctx: Context) -> dict:
         raise MissingDependency("no tuned variant (stage 'tuned' did not run)")
     s = ctx.settings
     stored = dict(get(ctx.results, "tuned", "tuner_record", "measured") or {})
-    for ref in ("pid", "printed"):  # the references do not depend on the tuned variant: the shipped record
-        if ref not in stored:
-            stored[ref] = get(_builtin_record(), "measured", ref)
+    missing = [ref for ref in ("pid", "printed") if ref not in stored]
+    if missing:  # the references do not depend on the tuned variant: the shipped file's records serve
+        shipped = get(_builtin_record(), "measured") or {}
+        stored.update({ref: shipped.get(ref) for ref in missing})
     build = paper_cloc_builder()
     designs = {
         "pid": dict(label="PID", params={}, loops={b: paper_example("pid", float(b)) for b in _BWS},
