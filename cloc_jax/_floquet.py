@@ -81,9 +81,21 @@ def sine_orbit_multiplier(loop, omega: float, amplitude: float, reset_times) -> 
         < 1: the orbit attracts; ``inf`` where it cannot be shown (the orbit through these
         instants is not unique, a reset grazes the reset signal, or the arithmetic overflows).
     """
+    return orbit_multiplier(loop_matrices(loop), omega, amplitude, reset_times)
+
+
+def loop_matrices(loop) -> tuple:
+    """``(A, B, J, c_rl, d_rl)`` of :func:`cloc_jax.closed_loop` as numpy arrays: what
+    :func:`orbit_multiplier` needs, built once for many frequencies (a sweep)."""
     cl = closed_loop(loop)
     A, B, J = (np.asarray(m, np.float64) for m in (cl.A, cl.B, cl.J))
     c_rl, d_rl = (np.asarray(v, np.float64) for v in cl.row("rl"))
+    return A, B, J, c_rl, d_rl
+
+
+def orbit_multiplier(matrices, omega: float, amplitude: float, reset_times) -> float:
+    """:func:`sine_orbit_multiplier` from the loop's :func:`loop_matrices`."""
+    A, B, J, c_rl, d_rl = matrices
     n = A.shape[0]
     T = 2 * np.pi / omega
     taus = np.sort(np.asarray(reset_times, np.float64).reshape(-1))

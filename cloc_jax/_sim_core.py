@@ -488,8 +488,165 @@ def _make_step(sys: System, lay: Layout, c: _Consts, reg, bound, n_active, sampl
     return step
 
 
+# ----------------------------------------------------------------------------- the block path
+class _BlockConsts(NamedTuple):
+    R: jax.Array  # (B, 4 nb + 1, N) c_rl at 0, 1/4, .. 1 of every step of a block, from its start
+    O: jax.Array  # (B, nb, 6, N) the output rows at the end of every step of a block, from its start
+    P: jax.Array  # (B, nb, N, N) Phi^j, j = 1 .. nb
+    # none of them carries a derivative: the block's derivative is that of nb exact steps (_block_flow)
+
+
+def _block_consts(sys: System, c: _Consts, nb: int) -> _BlockConsts:
+    """The maps from a block's start state to everything a reset-free block produces: the exact
+    samples of ``rl`` (the quarter rows times ``Phi^j``), the outputs and the states."""
+    sg = jax.lax.stop_gradient
+    Phi = sg(c.Phi)
+    pw = [Phi]
+    for _ in range(nb - 1):
+        pw.append(jnp.einsum("bij,bjk->bik", Phi, pw[-1]))
+    eye = jnp.broadcast_to(jnp.eye(Phi.shape[-1]), Phi.shape)
+    crl, qr = sg(sys.crl), sg(c.quarter_rows)
+    rows = []
+    for Pj in [eye] + pw[:-1]:
+        rows.append(_vm(crl, Pj)[:, None])
+        rows.append(jnp.einsum("bkn,bnm->bkm", qr, Pj))
+    rows.append(_vm(crl, pw[-1])[:, None])
+    P = jnp.stack(pw, axis=1)
+    return _BlockConsts(jnp.concatenate(rows, axis=1), jnp.einsum("bon,bjnm->bjom", sg(sys.rows), P), P)
+
+
+@functools.lru_cache(maxsize=None)
+def _block_flow(return_states: bool):
+    """``(out, z_end, Z)`` of a reset-free block from its start state ``z``: the outputs after each
+    step (B, nb, 6), the state at its end, the states after each step (B, nb, N; None unless
+    ``return_states``). Values by the block maps (one product each); derivative (a custom JVP) that
+    of the nb exact steps ``z_{j+1} = Phi z_j`` one after the other, as :func:`_make_step` takes it,
+    so forward and reverse mode linearize the same chain as step by step (the products ``Phi^j``
+    differentiated would sum their rounding in another order in each mode)."""
+
+    def value(Phi, rows, P, O, z):
+        out = jnp.einsum("bjon,bn->bjo", O, z)
+        z_end = _mv(P[:, -1], z)
+        Z = jnp.einsum("bjmn,bn->bjm", P, z) if return_states else None
+        return out, z_end, Z
+
+    f = jax.custom_jvp(value)
+
+    @f.defjvp
+    def _jvp(primals, tangents):
+        Phi, rows, P, O, z = primals
+        dPhi, drows, _, _, dz = tangents
+        res = value(*primals)
+        nb = P.shape[1]
+        # the chain's primal: the states at the steps' starts, and after each step (z_end the value's own)
+        inner = jnp.einsum("bjmn,bn->bjm", P[:, :-1], z)
+        starts = jnp.concatenate([z[:, None], inner], axis=1)
+        Z = jnp.concatenate([inner, res[1][:, None]], axis=1)
+        d, dZ = dz, []
+        for j in range(nb):
+            d = _mv(dPhi, starts[:, j]) + _mv(Phi, d)
+            dZ.append(d)
+        dZ = jnp.stack(dZ, axis=1)
+        dout = jnp.einsum("bon,bjn->bjo", drows, Z) + jnp.einsum("bon,bjn->bjo", rows, dZ)
+        return res, (dout, dZ[:, -1], dZ if return_states else None)
+
+    return f
+
+
+def _make_block_step(sys: System, lay: Layout, c: _Consts, bc: _BlockConsts, reg, bound, n_active, *, nb, K, kind,
+                     slots, fallback_slots, axis_name, return_states):
+    """The step over a block of ``nb`` steps: every member whose reset signal stays strictly on its
+    side at all the block's exact samples (and which stays in bounds and active) takes the block at
+    once, by the maps of :class:`_BlockConsts` (one product each: no per-step kernels); the others
+    (a sign change, a divergence, the end of ``n_active`` inside the block) run the block step by
+    step (:func:`_make_step`), compacted into groups of ``fallback_slots`` members, each group only
+    while such members are left (a ``lax.cond`` on an unbatched count). A member's result does not
+    depend on the rest of the batch."""
+    B = sys.M.shape[0]
+    m = min(fallback_slots, B)
+    n_groups = -(-B // m)
+
+    def exact(carry, ks, ev, acc, sys, c, reg, bound, n_active):
+        # the members ev step by step, gathered in groups of m; acc (the block results) holds the rest
+        n_ev = jnp.sum(ev.astype(jnp.int32))
+        count = jax.lax.pmax(n_ev, axis_name) if axis_name is not None else n_ev
+        order = jnp.nonzero(ev, size=n_groups * m, fill_value=B)[0]
+
+        def group(g, acc):
+            def go(acc):
+                idx = jax.lax.dynamic_slice_in_dim(order, g * m, m)
+                valid = idx < B
+                gi = jnp.where(valid, idx, 0)
+                take = lambda a: a[gi]  # noqa: E731
+                sub_sys, sub_c, sub_reg = (jax.tree_util.tree_map(take, t) for t in (sys, c, reg))
+                na = jnp.where(valid, n_active[gi], 0)  # padding rows stay inactive: no reset pass for them
+                step = _make_step(sub_sys, lay, sub_c, sub_reg, bound[gi], na, False, None, K=K, kind=kind,
+                                  slots=slots, axis_name=axis_name)
+                sub_carry, sub_ys = jax.lax.scan(step, jax.tree_util.tree_map(take, carry), {"k": ks})
+                if not return_states:
+                    sub_ys = {k: v for k, v in sub_ys.items() if k != "z"}
+                put = jnp.where(valid, idx, B)  # out-of-range rows are dropped
+                a_carry, a_ys = acc
+                a_carry = jax.tree_util.tree_map(lambda A, a: A.at[put].set(a, mode="drop"), a_carry, sub_carry)
+                a_ys = {k: a_ys[k].at[:, put].set(sub_ys[k], mode="drop") for k in a_ys}
+                return a_carry, a_ys
+
+            return jax.lax.cond(g * m < count, go, lambda a: a, acc)
+
+        return group(0, acc) if n_groups == 1 else jax.lax.fori_loop(0, n_groups, group, acc)
+
+    exact = jax.checkpoint(exact)
+
+    def step(carry: _Carry, ks):
+        z, side, armed, since, peak, buf, div = carry
+        k0 = ks[0]
+        O, z_end, Z = _block_flow(return_states)(c.Phi, sys.rows, bc.P, bc.O, z)
+        hold = (k0 >= n_active) | (div >= 0)
+        ok = (k0 + nb <= n_active) & (div < 0) & jnp.all(jnp.isfinite(O), axis=(1, 2)) & jnp.all(
+            jnp.isfinite(z_end), axis=1) & jnp.all(jnp.abs(O[..., 3]) <= bound[:, None], axis=1) & jnp.all(
+            jnp.abs(O[..., 1]) <= bound[:, None], axis=1)
+        new_armed, new_peak = armed, peak
+        if lay.is_reset:
+            S = jnp.einsum("bsn,bn->bs", bc.R, z)
+            LS = side[:, None] * S
+            ok = ok & (side != 0) & jnp.all(LS > 0, axis=1)
+            # the regularization's state as step by step: peak after each step, the band before and after it
+            a = jnp.abs(S)
+            w = jnp.maximum(jnp.max(a[:, :-1].reshape(B, nb, 4), axis=2), a[:, 4::4])
+            after = jnp.maximum(peak[:, None], jax.lax.cummax(w, axis=1))
+            before = jnp.concatenate([peak[:, None], after[:, :-1]], axis=1)
+            band_b = jnp.maximum(reg.band[:, None], reg.relative[:, None] * before)
+            band_a = jnp.maximum(reg.band[:, None], reg.relative[:, None] * after)
+            arm = jnp.any(LS[:, 1:].reshape(B, nb, 4) > band_b[..., None], axis=(1, 2)) | jnp.any(
+                LS[:, 4::4] > band_a, axis=1)
+            new_armed = armed | arm
+            new_peak = jax.lax.stop_gradient(after[:, -1])
+        new_since = since
+        for _ in range(nb):  # as step by step (the dwell rule compares it)
+            new_since = new_since + c.dt
+        acc_carry = _Carry(jnp.where(ok[:, None], z_end, z), side, jnp.where(ok, new_armed, armed),
+                           jnp.where(ok, new_since, since), jnp.where(ok, new_peak, peak), buf, div)
+        out_hold = jnp.einsum("bon,bn->bo", sys.rows, z)
+        out = jnp.where(hold[:, None, None], out_hold[:, None], O)
+        zi = jnp.zeros((nb, B), jnp.int32)
+        ys = {"out": jnp.moveaxis(out, 1, 0), "reset": zi.astype(bool), "frac": jnp.ones((nb, B)),
+              "weight": jnp.zeros((nb, B)), "extra": zi, "supp": zi.astype(bool)}
+        if return_states:
+            ys["z"] = jnp.where(hold[None, :, None], z[None], jnp.moveaxis(Z, 1, 0))
+        ev = ~ok & ~hold
+        n_ev = jnp.sum(ev.astype(jnp.int32))
+        n_all = jax.lax.psum(n_ev, axis_name) if axis_name is not None else n_ev
+        acc = (acc_carry, ys)
+        carry, ys = jax.lax.cond(n_all > 0, lambda a: exact(carry, ks, ev, a, sys, c, reg, bound, n_active),
+                                 lambda a: a, acc)
+        return carry, ys
+
+    return step
+
+
 def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples, delay, *, n_steps: int, K: int,
-        chunk, checkpoint: bool, return_states: bool, cap, slots: int, axis_name) -> SimArrays:
+        chunk, checkpoint: bool, return_states: bool, cap, slots: int, axis_name, block: int = 1,
+        fallback_slots: int = 4) -> SimArrays:
     """The scan over ``n_steps`` steps for a batch (every leaf of ``sys`` with a leading member axis).
 
     ``dt``, ``bound``, ``n_active`` (B,); ``timing`` a :class:`cloc_jax.ResetTiming`, ``reg`` a
@@ -499,9 +656,14 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
     """
     B = sys.M.shape[0]
     kind = timing.kind
+    sampled = samples is not None
+    # the block path needs an autonomous flow between grid steps (no sampled reference, no delay)
+    nb = int(block) if (not sampled and delay is None) else 1
+    nb = max(1, min(nb, n_steps))
     if chunk is None:
         chunk = int(min(max(16, math.ceil(math.sqrt(n_steps))), n_steps))
     chunk = int(chunk)
+    chunk = -(-chunk // nb) * nb  # whole blocks per chunk
     n_chunks = -(-n_steps // chunk)
     n_pad = n_chunks * chunk
     f64 = jnp.float64
@@ -536,7 +698,6 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
             raise ValueError(f"x0 must have shape ({n_loop},) per member (the closed loop's states), got "
                              f"{x0.shape[1:] if x0.ndim == 2 else x0.shape}")
         z0 = z0.at[:, :n_loop].set(x0 / sys.T[:, :n_loop])
-    sampled = samples is not None
     xs = {"k": jnp.arange(n_pad)}
     if sampled:
         rg, r_next = samples
@@ -560,11 +721,20 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
                       axis_name=axis_name)
     xs = jax.tree_util.tree_map(lambda a: a.reshape((n_chunks, chunk) + a.shape[1:]), xs)
 
-    def run_chunk(carry, xc):
-        carry, ys = jax.lax.scan(step, carry, xc)
-        if not return_states:
-            ys = {k: v for k, v in ys.items() if k != "z"}
-        return carry, ys
+    if nb > 1:
+        bstep = _make_block_step(sys, lay, consts, _block_consts(sys, consts, nb), reg, bound, n_active, nb=nb, K=K,
+                                 kind=kind, slots=slots, fallback_slots=fallback_slots, axis_name=axis_name,
+                                 return_states=return_states)
+
+        def run_chunk(carry, xc):
+            carry, ys = jax.lax.scan(bstep, carry, xc["k"].reshape(chunk // nb, nb))
+            return carry, {k: v.reshape((chunk,) + v.shape[2:]) for k, v in ys.items()}
+    else:
+        def run_chunk(carry, xc):
+            carry, ys = jax.lax.scan(step, carry, xc)
+            if not return_states:
+                ys = {k: v for k, v in ys.items() if k != "z"}
+            return carry, ys
 
     if checkpoint:
         run_chunk = jax.checkpoint(run_chunk)

@@ -75,6 +75,9 @@ _CHECKPOINT_ABOVE = 25_000
 # left). One: crossings of different members rarely fall in one step, and a wider block computes
 # masked resets (measured on a 64-frequency sweep of the paper's CLOC: 47 us/step with 1, 68 with 4).
 _DEFAULT_SLOTS = 1
+# Steps per block of the reset-free path (:func:`cloc_jax._sim_core._make_block_step`).
+# Measured on the 64-frequency sweep and the batch of the paper's CLOC (benchmarks/bench_batch.py).
+_DEFAULT_BLOCK = 16
 
 
 class SimulationDivergedError(ArithmeticError):
@@ -108,10 +111,10 @@ def _check_loop(loop: Loop):
             raise ValueError(f"loop parameter loop{name} must be finite (no NaN or inf), got {np.asarray(leaf)!r}")
 
 
-def _check_static(n_steps, n_bits, chunk, slots):
+def _check_static(n_steps, n_bits, chunk, slots, block=None):
     if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
         raise ValueError(f"n_steps must be a Python int >= 1 (it decides array shapes), got {n_steps!r}")
-    for name, v, lo in (("n_bits", n_bits, 0), ("chunk", chunk, 1), ("slots", slots, 1)):
+    for name, v, lo in (("n_bits", n_bits, 0), ("chunk", chunk, 1), ("slots", slots, 1), ("block", block, 1)):
         if v is None:
             continue
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
@@ -156,7 +159,7 @@ def _batch_size(*sizes):
 
 
 def _core(loops, refs, n_steps, dt, *, loop_batched, ref_batched, B, timing, reg, n_bits, chunk, checkpoint,
-          return_states, delay, delay_capacity, divergence_bound, x0, n_active, slots, axis_name):
+          return_states, delay, delay_capacity, divergence_bound, x0, n_active, slots, axis_name, block=None):
     """Build the batch and run it (shared by the entry points); ``loops``/``refs`` stacked where batched."""
     loop0 = jax.tree_util.tree_map(lambda a: a[0], loops) if loop_batched else loops
     ref0 = jax.tree_util.tree_map(lambda a: a[0], refs) if ref_batched else refs
@@ -188,7 +191,7 @@ def _core(loops, refs, n_steps, dt, *, loop_batched, ref_batched, B, timing, reg
     return run(sys, lay, dt, timing, reg, bound, x0, n_steps if n_active is None else n_active, smp,
                None if dset is None else jnp.full((B,), dset[0]), n_steps=n_steps, K=K, chunk=chunk,
                checkpoint=bool(checkpoint), return_states=return_states, cap=None if dset is None else dset[1],
-               slots=int(slots), axis_name=axis_name)
+               slots=int(slots), axis_name=axis_name, block=int(_DEFAULT_BLOCK if block is None else block))
 
 
 def _common_checks(dt, divergence_bound, n_active, n_steps):
@@ -204,7 +207,7 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
                     regularization: Regularization | None = None, n_bits: int | None = None, chunk: int | None = None,
                     checkpoint: bool | None = None, return_states: bool = False, delay: float | None = None,
                     delay_capacity: int | None = None, divergence_bound=1e6, x0=None, n_active=None,
-                    axis_name=None) -> SimArrays:
+                    axis_name=None, block: int | None = None) -> SimArrays:
     """Pure-jnp simulation core for one run (see the module docstring).
 
     Jittable; every argument not marked static may be traced (``jax.grad``, ``jax.jacfwd``);
@@ -269,6 +272,12 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
         The axis name of an enclosing ``jax.vmap(..., axis_name=...)``: the decision to run the
         reset pass is then taken once for the whole vmapped batch (any member crossing), instead
         of becoming a per-member select that runs the pass at every step.
+    block : int or None, optional
+        Steps per block of the reset-free path (static, >= 1): a member whose reset signal stays
+        on its side at every exact sample of a block (and which stays in bounds) takes the whole
+        block as one product with precomputed ``Phi^j`` maps; a block with a sign change runs step
+        by step. The same results to rounding (about 1e-12 relative); 1 runs every step on its own.
+        None (default): 16. Loops with a plant delay and sampled references always run step by step.
 
     Returns
     -------
@@ -288,7 +297,7 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
         ``reference`` is not a reference or an array (or an array with a traced ``dt``); a bad
         ``method`` or ``regularization`` object.
     """
-    _check_static(n_steps, n_bits, chunk, None)
+    _check_static(n_steps, n_bits, chunk, None, block)
     timing = as_timing(method, temperature)
     reg = as_regularization(regularization)
     _common_checks(dt, divergence_bound, n_active, n_steps)
@@ -297,7 +306,7 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
                 reg=reg, n_bits=n_bits, chunk=chunk, checkpoint=checkpoint, return_states=return_states,
                 delay=delay, delay_capacity=delay_capacity, divergence_bound=divergence_bound,
                 x0=None if x0 is None else jnp.asarray(x0, jnp.float64)[None], n_active=n_active, slots=1,
-                axis_name=axis_name)
+                axis_name=axis_name, block=block)
     return jax.tree_util.tree_map(lambda a: a[0], out)
 
 
@@ -305,7 +314,8 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
                    regularization: Regularization | None = None, n_bits: int | None = None, chunk: int | None = None,
                    checkpoint: bool | None = None, return_states: bool = False, delay: float | None = None,
                    delay_capacity: int | None = None, divergence_bound=1e6, x0=None, n_active=None,
-                   stacked: bool = False, slots: int | None = None, axis_name=None) -> SimArrays:
+                   stacked: bool = False, slots: int | None = None, axis_name=None,
+                   block: int | None = None) -> SimArrays:
     """Simulate a batch of B runs at once (one compiled program; the cost of a reset is paid only by
     the members that reset in that step). Jittable and differentiable like :func:`simulate_arrays`.
 
@@ -340,6 +350,10 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
         starts of a tuner, gain from more).
     axis_name : hashable, optional
         As in :func:`simulate_arrays`, for an enclosing named ``jax.vmap``.
+    block : int or None, optional
+        As in :func:`simulate_arrays`. The members of a block with a sign change run it step by
+        step in groups of four (only those members), so a crossing costs a batch little more than
+        a single run.
 
     Returns
     -------
@@ -364,7 +378,7 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
     >>> out.e.shape, [int(n) for n in out.reset.sum(axis=1)]
     ((3, 257), [16, 16, 15])
     """
-    _check_static(n_steps, n_bits, chunk, slots)
+    _check_static(n_steps, n_bits, chunk, slots, block)
     timing = as_timing(method, temperature)
     reg = as_regularization(regularization)
     _common_checks(dt, divergence_bound, n_active, n_steps)
@@ -409,7 +423,7 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
     return _core(lp, rf, int(n_steps), dt, loop_batched=loop_b, ref_batched=ref_b, B=B, timing=timing, reg=reg,
                  n_bits=n_bits, chunk=chunk, checkpoint=checkpoint, return_states=return_states, delay=delay,
                  delay_capacity=delay_capacity, divergence_bound=divergence_bound, x0=x0, n_active=n_active,
-                 slots=slots, axis_name=axis_name)
+                 slots=slots, axis_name=axis_name, block=block)
 
 
 def _bucket(n: int) -> int:

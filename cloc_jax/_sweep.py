@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
-from ._floquet import sine_orbit_multiplier
+from ._floquet import loop_matrices, orbit_multiplier, sine_orbit_multiplier
 from ._loop import Loop
 from ._references import Reference, sine
 from ._reset_timing import as_regularization, as_timing
@@ -134,12 +134,13 @@ def _periods(t_settle: float, f_max: float) -> int:
     return n
 
 
-def _multiplier(loop, omega, amplitude, reset, frac, dt, spp):
+def _multiplier(matrices, omega, amplitude, reset, frac, dt, spp):
     """:func:`cloc_jax._floquet.sine_orbit_multiplier` on the resets of one simulated period (steps
-    ``reset`` with fractions ``frac``, starting where the sine starts a period)."""
+    ``reset`` with fractions ``frac``, starting where the sine starts a period); ``matrices`` from
+    :func:`cloc_jax._floquet.loop_matrices`."""
     k = np.nonzero(np.asarray(reset))[0]
     taus = np.mod((k + np.asarray(frac)[k]) * dt, spp * dt)
-    return sine_orbit_multiplier(loop, omega, amplitude, taus)
+    return orbit_multiplier(matrices, omega, amplitude, taus)
 
 
 def default_settle_time(loop: Loop, tol: float = 1e-6) -> float:
@@ -162,14 +163,14 @@ def _bls_start(loop: Loop, omega, amplitude):
 
 
 def _sweep_core(loop, omegas, dts, amplitude, timing, regularization, *, n_steps, spp, n_measure, n_bits,
-                warm_start):
+                warm_start, block=None):
     """One batch of frequencies (its own dt each) through :func:`cloc_jax.simulate_batch`."""
     F = omegas.shape[0]
     refs = Reference(jnp.full((F,), amplitude), omegas, jnp.zeros((F,)), None, kind="sine")
     x0 = jax.vmap(lambda w: _bls_start(loop, w, amplitude))(omegas) if warm_start else None
     loops = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (F,) + jnp.shape(a)), loop)
     out = simulate_batch(loops, refs, n_steps, dts, method=timing, regularization=regularization, n_bits=n_bits,
-                         checkpoint=False, delay=0.0, x0=x0, stacked=True)
+                         checkpoint=False, delay=0.0, x0=x0, stacked=True, block=block)
     e_all = out.e[:, 1:].reshape(F, -1, spp)  # samples t_k, k = 1..n: whole periods
     e = e_all[:, -n_measure:]
     r = out.r[:, 1:].reshape(F, -1, spp)[:, -n_measure:]
@@ -182,13 +183,13 @@ def _sweep_core(loop, omegas, dts, amplitude, timing, regularization, *, n_steps
     return ratio, conv, resets, extra, out.diverged_step, last, frac
 
 
-_sweep_jit = jax.jit(_sweep_core, static_argnames=("n_steps", "spp", "n_measure", "n_bits", "warm_start"))
+_sweep_jit = jax.jit(_sweep_core, static_argnames=("n_steps", "spp", "n_measure", "n_bits", "warm_start", "block"))
 
 
 def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, amplitude=1.0, n_measure: int = 2,
                       t_settle=None, n_periods: int | None = None, method="interp", temperature=None,
                       regularization=None, warm_start: bool = True, tol: float = 1e-3, n_bits: int | None = None,
-                      batch_size: int | None = None) -> SweepResult:
+                      batch_size: int | None = None, block: int | None = None) -> SweepResult:
     """Simulated ``||e||_2/||r||_2`` for ``r = amplitude sin(2 pi f t)`` at each ``f`` in ``freqs_hz``.
 
     Parameters
@@ -221,6 +222,9 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
         with its own dt; a step pays for the crossing search only in the frequencies that reset
         in it). An int (>= 1): batches of that many frequencies, run one after the other through
         one compiled program (the last one padded), to bound memory.
+    block : int or None
+        Steps per block of the simulator's reset-free path (static, >= 1; default 16), as in
+        :func:`cloc_jax.simulate_batch`; 1 runs every step on its own.
 
     Returns
     -------
@@ -257,6 +261,8 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
     dts = 1.0 / (f * spp)
     if batch_size is not None:
         batch_size = check_int("batch_size", batch_size, minimum=1)
+    if block is not None:
+        block = check_int("block", block, minimum=1)
     if n_bits is None:  # a cap rounded up to a multiple of 8: sweeps of other frequencies share the program
         n_bits = 8 * -(-max(1, flow_bits(loop, sine(float(f.min())), float(dts.max()))) // 8)
     size = f.size if batch_size is None else min(batch_size, f.size)
@@ -265,7 +271,7 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
     dt_all = np.concatenate([dts, np.full(n_total - f.size, dts[-1])])
     parts = [_sweep_jit(loop, jnp.asarray(w_all[i:i + size]), jnp.asarray(dt_all[i:i + size]),
                         jnp.asarray(float(amplitude)), timing, reg, n_steps=n_periods * spp, spp=spp,
-                        n_measure=n_measure, n_bits=n_bits, warm_start=bool(warm_start))
+                        n_measure=n_measure, n_bits=n_bits, warm_start=bool(warm_start), block=block)
              for i in range(0, n_total, size)]
     ratio, conv, resets, extra, div, last, frac = (np.concatenate([np.asarray(p[j]) for p in parts])[:f.size]
                                                    for j in range(7))
@@ -273,7 +279,8 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
         bad = div >= 0
         when = ", ".join(f"{fi:g} Hz at t = {k * d:.4g} s" for fi, k, d in zip(f[bad], div[bad], dts[bad]))
         raise ArithmeticError(f"the closed loop diverged ({when}: |y| or |e| out of bounds)")
-    mult = np.array([_multiplier(loop, 2 * np.pi * fi, float(amplitude), lst, fr, d, spp)
+    mats = loop_matrices(loop)
+    mult = np.array([_multiplier(mats, 2 * np.pi * fi, float(amplitude), lst, fr, d, spp)
                      for fi, lst, fr, d in zip(f, last, frac, dts)])
     attracting = mult < 1.0
     if not np.all(attracting):
