@@ -75,9 +75,14 @@ _CHECKPOINT_ABOVE = 25_000
 # left). One: crossings of different members rarely fall in one step, and a wider block computes
 # masked resets (measured on a 64-frequency sweep of the paper's CLOC: 47 us/step with 1, 68 with 4).
 _DEFAULT_SLOTS = 1
-# Steps per block of the reset-free path (:func:`cloc_jax._sim_core._make_block_step`).
-# Measured on the 64-frequency sweep and the batch of the paper's CLOC (benchmarks/bench_batch.py).
+# Steps per block of the reset-free path (:func:`cloc_jax._sim_core._make_block_step`), the
+# default for runs of at least _BLOCK_ABOVE member-steps; shorter runs go step by step (block=1).
+# Measured (benchmarks/bench_batch.py, AMD EPYC 2 cores): the 64-frequency sweep (786k member-steps)
+# 0.32 s against 2.43 s step by step one frequency at a time; 1M settled steps 0.50 s against 15.8 s.
+# The block step compiles the single step too: the README's API example (5000 steps) takes
+# 11-12 s in a fresh process with it against 9.0 s without, for a run 15 ms shorter.
 _DEFAULT_BLOCK = 16
+_BLOCK_ABOVE = 100_000
 
 
 class SimulationDivergedError(ArithmeticError):
@@ -191,7 +196,13 @@ def _core(loops, refs, n_steps, dt, *, loop_batched, ref_batched, B, timing, reg
     return run(sys, lay, dt, timing, reg, bound, x0, n_steps if n_active is None else n_active, smp,
                None if dset is None else jnp.full((B,), dset[0]), n_steps=n_steps, K=K, chunk=chunk,
                checkpoint=bool(checkpoint), return_states=return_states, cap=None if dset is None else dset[1],
-               slots=int(slots), axis_name=axis_name, block=int(_DEFAULT_BLOCK if block is None else block))
+               slots=int(slots), axis_name=axis_name, block=int(_default_block(B, n_steps) if block is None else block))
+
+
+def _default_block(B: int, n_steps: int) -> int:
+    """``block=None``: the block path for long runs, step by step for short ones (its compile costs more
+    than it saves there)."""
+    return _DEFAULT_BLOCK if B * n_steps >= _BLOCK_ABOVE else 1
 
 
 def _common_checks(dt, divergence_bound, n_active, n_steps):
@@ -276,8 +287,12 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
         Steps per block of the reset-free path (static, >= 1): a member whose reset signal stays
         on its side at every exact sample of a block (and which stays in bounds) takes the whole
         block as one product with precomputed ``Phi^j`` maps; a block with a sign change runs step
-        by step. The same results to rounding (about 1e-12 relative); 1 runs every step on its own.
-        None (default): 16. Loops with a plant delay and sampled references always run step by step.
+        by step. The same results to rounding (resets identical, signals to about 1e-10, reset
+        instants to the ~1e-8 of a step that slow crossings amplify rounding to); 1 runs every
+        step on its own. None (default): 16 for runs of at least 100,000 member-steps (steps times
+        batch members), else 1 (the block step compiles the single step too, which costs a short
+        run more than it saves). Loops with a plant delay and sampled references always run step
+        by step.
 
     Returns
     -------

@@ -223,8 +223,9 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
         in it). An int (>= 1): batches of that many frequencies, run one after the other through
         one compiled program (the last one padded), to bound memory.
     block : int or None
-        Steps per block of the simulator's reset-free path (static, >= 1; default 16), as in
-        :func:`cloc_jax.simulate_batch`; 1 runs every step on its own.
+        Steps per block of the simulator's reset-free path (static, >= 1), as in
+        :func:`cloc_jax.simulate_batch` (default: 16 for sweeps of at least 100,000 steps in all,
+        else 1); 1 runs every step on its own.
 
     Returns
     -------

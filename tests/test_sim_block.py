@@ -38,7 +38,7 @@ def _same(a, b, tol=1e-10, states=False):
     assert np.array_equal(np.asarray(a.diverged_step), np.asarray(b.diverged_step))
 
 
-@pytest.mark.parametrize("block", [None, 7])
+@pytest.mark.parametrize("block", [16, 7])
 def test_sine_batch_equals_step_by_step(cloc, block):
     # each frequency with its own dt; 7 does not divide the chunk: the chunk is rounded up to whole blocks
     f = np.array([20.0, 130.0, 300.0])
@@ -59,7 +59,7 @@ def test_step_batch_with_regularization_n_active_and_divergence(cloc):
     loops = [cloc.replace(kp=float(k)) for k in kps]
     reg = cj.Regularization(dwell=2e-4, band=0.0, relative=0.3)  # dwell longer than a block
     kw = dict(n_bits=N_BITS, regularization=reg, divergence_bound=0.765, n_active=np.array([3000, 1237, 3000, 2001]))
-    a = cj.simulate_batch(loops, cj.step(), 3000, 1e-5, **kw)
+    a = cj.simulate_batch(loops, cj.step(), 3000, 1e-5, block=16, **kw)
     b = cj.simulate_batch(loops, cj.step(), 3000, 1e-5, block=1, **kw)
     _same(a, b)
     div = np.asarray(b.diverged_step)
@@ -72,7 +72,7 @@ def test_smooth_surrogate_equals_step_by_step(cloc):
     dts = 1.0 / (400 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     kw = dict(n_bits=N_BITS, method=cj.Smoothed(0.05))
-    a = cj.simulate_batch(cloc, refs, 1600, dts, **kw)
+    a = cj.simulate_batch(cloc, refs, 1600, dts, block=16, **kw)
     b = cj.simulate_batch(cloc, refs, 1600, dts, block=1, **kw)
     _same(a, b)
     np.testing.assert_allclose(np.asarray(a.reset_weight), np.asarray(b.reset_weight), rtol=0, atol=1e-9)
@@ -89,11 +89,11 @@ def test_gradients_equal_step_by_step(cloc):
         return jnp.mean(out.e[n // 2:] ** 2)
 
     p = jnp.array([1.0, 0.1])
-    g16 = jax.grad(loss)(p, None)
+    g16 = jax.grad(loss)(p, 16)
     g1 = jax.grad(loss)(p, 1)
     assert np.all(np.isfinite(np.asarray(g16))) and np.all(np.abs(np.asarray(g16)) > 0)
     np.testing.assert_allclose(np.asarray(g16), np.asarray(g1), rtol=1e-8, atol=0)
-    fwd = jax.jacfwd(loss)(p, None)
+    fwd = jax.jacfwd(loss)(p, 16)
     np.testing.assert_allclose(np.asarray(fwd), np.asarray(g16), rtol=1e-8, atol=0)
 
 
