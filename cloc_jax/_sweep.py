@@ -39,7 +39,7 @@ from ._floquet import loop_matrices, orbit_multiplier, sine_orbit_multiplier
 from ._loop import Loop
 from ._references import Reference, sine
 from ._reset_timing import as_regularization, as_timing
-from ._simulate import _check_loop, flow_bits, simulate, simulate_batch
+from ._simulate import _check_loop, _default_block, flow_bits, simulate, simulate_batch
 from ._validate import as_float_array, check_finite, check_int, check_positive, check_scalar, require_x64
 
 __all__ = ["SweepResult", "TrackingResult", "default_settle_time", "sensitivity_sweep", "tracking_error"]
@@ -264,6 +264,8 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
         batch_size = check_int("batch_size", batch_size, minimum=1)
     if block is not None:
         block = check_int("block", block, minimum=1)
+    else:  # as simulate_batch's default, on the whole sweep (its batches share one compiled program)
+        block = _default_block(f.size, n_periods * spp)
     if n_bits is None:  # a cap rounded up to a multiple of 8: sweeps of other frequencies share the program
         n_bits = 8 * -(-max(1, flow_bits(loop, sine(float(f.min())), float(dts.max()))) // 8)
     size = f.size if batch_size is None else min(batch_size, f.size)
