@@ -5,10 +5,12 @@ Cases (the paper's CLOC, kappa = default, 100 Hz bandwidth):
 
 1. The 64-frequency sensitivity sweep (1-1000 Hz, 2048 steps per period, 6 periods from the base
    linear steady state): ``sensitivity_sweep`` as one batch (the default) against
-   ``batch_size=1`` (one frequency at a time, the same compiled step), median of repeats, and
-   the largest difference of the ratios (the two must agree to rounding).
+   ``batch_size=1, block=1`` (one frequency at a time, every step on its own: the simulator
+   before the block path), with ``batch_size=1`` at the default block beside them; median of
+   repeats, and the largest difference of the ratios (they must agree to rounding).
 2. Batch scaling: ``simulate_batch`` of the step response (2000 steps of 10 us) for B kp values,
-   B = 1 .. 64; the exponent p of time ~ B^p, and the cost per member-step beside a FLOP estimate
+   B = 1 .. 64, at the default block and at ``block=1``; the exponent p of time ~ B^p, and the
+   cost per member-step beside a FLOP estimate
    of the linear part of a step (the exact step ``Phi z``, ``2 N^2`` flops, plus the quarter-step
    samples ``3 x 2N`` and the outputs ``5 x 2N``).
 3. Steps scaling of the settled step response (default ``Regularization``): 10k .. 1M steps of
@@ -39,19 +41,28 @@ def _sweep_case(quick, rep):
     spp, n_per = (256, 3) if quick else (2048, 6)
     bits = cj.flow_bits(loop, cj.sine(1.0), 1 / (freqs.min() * spp))
 
-    def sweep(batch_size):
+    def sweep(batch_size, block=None):
         return cj.sensitivity_sweep(loop, freqs, steps_per_period=spp, n_periods=n_per, tol=1.0, n_bits=bits,
-                                    batch_size=batch_size)
+                                    batch_size=batch_size, block=block)
 
-    t_batch, t_one = H.compare(lambda: sweep(None), lambda: sweep(1), names=("one batch", "one at a time"), **rep)
-    a, b = sweep(None), sweep(1)
-    diff = float(np.max(np.abs(np.asarray(a.ratio) / np.asarray(b.ratio) - 1)))
-    ratio = t_one.median_s / t_batch.median_s
+    # the peer: one frequency at a time, every step on its own (block=1: the simulator before the
+    # block path); beside it the new default one at a time, so both gains show
+    t_batch, t_one, t_step = H.compare_many([lambda: sweep(None), lambda: sweep(1), lambda: sweep(1, 1)],
+                                            names=("one batch", "one at a time", "one at a time, block=1"),
+                                            **rep)
+    a, b, c = sweep(None), sweep(1), sweep(1, 1)
+    diff = float(max(np.max(np.abs(np.asarray(a.ratio) / np.asarray(x.ratio) - 1)) for x in (b, c)))
+    ratio = t_step.median_s / t_batch.median_s
     p = dict(loop="paper CLOC 100 Hz", n_freqs=n_f, steps_per_period=spp, n_periods=n_per,
-             total_steps=int(n_f * spp * n_per), resets_per_period=np.asarray(a.resets_per_period).tolist())
-    return H.case(f"sensitivity sweep, {n_f} frequencies: one batch vs one frequency at a time", params=p,
-                  project=t_batch, peer=t_one, accuracy={"ratio_max_rel_diff": diff},
-                  target=None if quick else {"description": ">= 8x one frequency at a time", "met": bool(ratio >= 8)})
+             total_steps=int(n_f * spp * n_per), resets_per_period=np.asarray(a.resets_per_period).tolist(),
+             one_at_a_time_default_block=H.timing_dict(t_one),
+             batch_vs_one_at_a_time_default_block=t_one.median_s / t_batch.median_s)
+    return H.case(f"sensitivity sweep, {n_f} frequencies: one batch vs one frequency at a time step by step",
+                  params=p, project=t_batch, peer=t_step, accuracy={"ratio_max_rel_diff": diff},
+                  target=None if quick else {"description": ">= 8x one frequency at a time (block=1)",
+                                             "met": bool(ratio >= 8)},
+                  notes="peer: batch_size=1, block=1 (each step on its own, as before the block path); "
+                        "params hold the new default one at a time")
 
 
 def _batch_case(quick, rep):
@@ -65,29 +76,35 @@ def _batch_case(quick, rep):
     bits = cj.flow_bits(loop, cj.step(), dt)
     Bs = [1, 4, 16] if quick else [1, 4, 16, 64]
 
-    def program(B):
+    def program(B, block):
         def f(kps):
             loops = jax.vmap(lambda kp: loop.replace(kp=kp))(kps)
             refs = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), cj.step())
-            return cj.simulate_batch(loops, refs, n, dt, n_bits=bits, delay=0.0, stacked=True).y
+            return cj.simulate_batch(loops, refs, n, dt, n_bits=bits, delay=0.0, stacked=True, block=block).y
         return jax.jit(f)
 
-    ts = []
+    ts, ts1 = [], []
     for B in Bs:
-        f, kps = program(B), loop.kp * jnp.linspace(0.9, 1.1, B)
-        ts.append(H.measure(lambda f=f, kps=kps: f(kps), name=f"simulate_batch B={B}", **rep))
-    mins = [t.min_s for t in ts]
+        kps = loop.kp * jnp.linspace(0.9, 1.1, B)
+        f, f1 = program(B, None), program(B, 1)
+        t, t1 = H.compare_many([lambda f=f, k=kps: f(k), lambda f=f1, k=kps: f(k)],
+                               names=(f"simulate_batch B={B}", f"simulate_batch B={B} block=1"), **rep)
+        ts.append(t)
+        ts1.append(t1)
+    mins, mins1 = [t.min_s for t in ts], [t.min_s for t in ts1]
     N = int(np.asarray(cj.closed_loop(loop).A).shape[0]) + 2  # loop states + the reference generator
     flops = 2 * N * N + 8 * 2 * N
     per = [m / (B * n) for m, B in zip(mins, Bs)]
     p = dict(x_name="batch", x=Bs, min_s=mins, median_s=[t.median_s for t in ts], steps=n, dt=dt,
+             block1_min_s=mins1, block1_exponent=round(_slope(Bs, mins1), 3),
              per_member_step_s=per, state_dim=N, linear_step_flops=flops,
              gflops_linear_part=[flops / x / 1e9 for x in per])
     return H.case(f"simulate_batch, paper CLOC step, {n} steps: batch {Bs[0]}..{Bs[-1]}", params=p, project=ts[-1],
-                  accuracy={"exponent": round(_slope(Bs, mins), 3)},
+                  peer=ts1[-1], accuracy={"exponent": round(_slope(Bs, mins), 3)},
                   target=None if quick else {"description": "batch exponent <= 0.5 from 1 to 64",
                                              "met": bool(_slope(Bs, mins) <= 0.5)},
-                  notes="per member-step cost and the linear step's FLOP estimate in params")
+                  notes="per member-step cost and the linear step's FLOP estimate in params; peer and "
+                        "block1_*: the same batches with block=1 (each step on its own)")
 
 
 def _steps_case(quick, rep):
