@@ -652,7 +652,10 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
     ``dt``, ``bound``, ``n_active`` (B,); ``timing`` a :class:`cloc_jax.ResetTiming`, ``reg`` a
     :class:`cloc_jax.Regularization` (leaves broadcast to (B,)); ``x0`` (B, n) or None;
     ``samples`` ``(rg, r_next)`` each (B, n_steps + 1) or None; ``delay`` ``tau`` (B,) or None with
-    ``cap`` the ring-buffer length (static). Returns :class:`SimArrays` with a leading member axis.
+    ``cap`` the ring-buffer length (static). ``block`` (static): steps per block of the reset-free
+    path (:func:`_make_block_step`; 1, and always for a sampled reference or a delay: step by step),
+    ``fallback_slots`` the width of its step-by-step groups. Returns :class:`SimArrays` with a
+    leading member axis.
     """
     B = sys.M.shape[0]
     kind = timing.kind
