@@ -77,10 +77,11 @@ _CHECKPOINT_ABOVE = 25_000
 _DEFAULT_SLOTS = 1
 # Steps per block of the reset-free path (:func:`cloc_jax._sim_core._make_block_step`), the
 # default for runs of at least _BLOCK_ABOVE member-steps; shorter runs go step by step (block=1).
-# Measured (benchmarks/bench_batch.py, AMD EPYC 2 cores): the 64-frequency sweep (786k member-steps)
-# 0.32 s against 2.43 s step by step one frequency at a time; 1M settled steps 0.50 s against 15.8 s.
-# The block step compiles the single step too: the README's API example (5000 steps) takes
-# 11-12 s in a fresh process with it against 9.0 s without, for a run 15 ms shorter.
+# Measured (python -m benchmarks --only batch, AMD EPYC 2 cores; benchmarks/results/batch.json): the
+# 64-frequency sweep (786k member-steps) 0.29 s against 2.20 s step by step one frequency at a time;
+# 1M settled steps 0.61 s (5.3 s in session 6's results). The block step compiles the single step
+# too: with block 16 for every run the README's API example (5000 steps) took 11-12 s in a fresh
+# process against 9.0-10.2 s without, for a run about 15 ms shorter.
 _DEFAULT_BLOCK = 16
 _BLOCK_ABOVE = 100_000
 
