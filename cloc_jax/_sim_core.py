@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from ._expm import expm
 from ._sim_flow import bits_needed, flow, flow_table, flow_value, quad_step
@@ -44,6 +45,12 @@ _SLOPE_DELTA = 1e-2  # half-width (in steps) of the secant slope of rl at a rese
 _MAX_BLOCKS = 8  # blocks of firing members in a reset pass before one pass over the whole batch
 _REFINE_ITERS = 4  # Newton steps on the exact flow before the final (differentiable) one
 _RECROSS_RATIO = 1e-3  # a re-crossing right after a jump counts when the second jump would be this large
+# Reverse mode rematerializes a reset (jax.checkpoint) from its inputs; the refined instant is saved
+# instead of recomputed, so the table is not among the inputs the backward pass needs: a lax.cond
+# returns its branches' residuals from every branch (zeros where not taken), and a table-sized
+# residual cost a (B, K + 1, N, N) buffer in every step of the backward pass
+_BETA1 = "cloc_jax_reset_beta1"
+_RESET_POLICY = jax.checkpoint_policies.save_only_these_names(_BETA1)
 
 
 class SimArrays(NamedTuple):
@@ -244,9 +251,14 @@ def _reset_fn(K: int, kind: str):
     crossing instants of slow crossings amplify rounding (~1e-8 of a step on the paper's CLOC), so
     one set of values for all programs keeps forward and reverse mode on the same trajectory.
     Its derivative (a custom JVP): the tail on the differentiable flows, linearized at the same
-    refined instant, with the table rebuilt from ``E_kd`` inside (values those of the precomputed
-    table), so the table's derivative enters through ``E_kd`` (one ``N x N`` operand per member)
-    and reverse mode never accumulates a cotangent for the ``(K + 1, N, N)`` table at every step."""
+    refined instant, with the table rebuilt from ``E_kd`` inside (the same squarings of the same
+    operand as the precomputed table; on the paper's 3-bandwidth tuning objective the gradients
+    are bitwise those of the earlier design, which linearized at the precomputed table's values),
+    so the table's derivative enters through ``E_kd`` (one ``N x N`` operand per member) and
+    reverse mode never accumulates a cotangent for the ``(K + 1, N, N)`` table at every step.
+    Reverse mode rematerializes the reset from its inputs with the refined instant saved
+    (``_RESET_POLICY``), so the precomputed table is no residual of the reset pass's ``lax.cond``
+    (which returns every branch's residuals from every branch, zeros where not taken)."""
 
     def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table):
         beta1 = _refine(z, bracket, packed, kd, dt, table)
@@ -259,11 +271,12 @@ def _reset_fn(K: int, kind: str):
         z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table = primals
         sg = jax.lax.stop_gradient
         out = value(*primals)
-        beta1 = sg(_refine(z, bracket, packed, kd, dt, table))
+        # saved by name (_RESET_POLICY): the rematerialized tangent needs the instant, not the table
+        beta1 = checkpoint_name(sg(_refine(z, bracket, packed, kd, dt, table)), _BETA1)
 
         def tail(z, z_end, since, packed, dt, temperature, dwell):
+            # the table rebuilt from E_kd (values and derivative), not the precomputed one
             tab = flow_table(packed[:packed.shape[1]], kd, K)
-            tab = table + (tab - sg(tab))  # the precomputed values, the rebuilt table's derivative
             return _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, tab, beta1, kind=kind, fast=False)
 
         t = (tangents[0], tangents[1], tangents[3], tangents[4], tangents[6], tangents[7], tangents[8])
@@ -301,7 +314,7 @@ def _reset_pass(fire, z, z_end, bracket, since, dwell, c: _Consts, *, K, kind, s
     # unbatched under a named vmap: the decisions are taken once for all its members
     n_all = jax.lax.psum(n_fire, axis_name) if axis_name is not None else n_fire
     count = jax.lax.pmax(n_fire, axis_name) if axis_name is not None else n_fire
-    one = jax.checkpoint(jax.vmap(_reset_fn(K, kind)))
+    one = jax.checkpoint(jax.vmap(_reset_fn(K, kind)), policy=_RESET_POLICY)
     ops = (z, z_end, bracket, since, c.packed, c.kd, c.dt, c.temperature, dwell)
     m = n_blocks * size
     order = jnp.nonzero(fire, size=m, fill_value=B)[0]  # the firing members first
