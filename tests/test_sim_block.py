@@ -89,12 +89,13 @@ def test_gradients_equal_step_by_step(cloc):
         return jnp.mean(out.e[n // 2:] ** 2)
 
     p = jnp.array([1.0, 0.1])
+    # two programs, not four: reverse mode is the transpose of the block path's own JVP (a wrong
+    # block JVP makes g16 wrong too), and forward = reverse mode step by step is checked in
+    # test_sim_gradients; so reverse mode with blocks against forward mode step by step covers both
     g16 = jax.grad(loss)(p, 16)
-    g1 = jax.grad(loss)(p, 1)
+    fwd1 = jax.jacfwd(loss)(p, 1)
     assert np.all(np.isfinite(np.asarray(g16))) and np.all(np.abs(np.asarray(g16)) > 0)
-    np.testing.assert_allclose(np.asarray(g16), np.asarray(g1), rtol=1e-8, atol=0)
-    fwd = jax.jacfwd(loss)(p, 16)
-    np.testing.assert_allclose(np.asarray(fwd), np.asarray(g16), rtol=1e-8, atol=0)
+    np.testing.assert_allclose(np.asarray(g16), np.asarray(fwd1), rtol=1e-8, atol=0)
 
 
 @pytest.mark.parametrize("bad, err", [(0, ValueError), (-3, ValueError), (2.5, (TypeError, ValueError)),
