@@ -1,12 +1,17 @@
 """Cost of one optimizer step of the paper's simulated tuning objective: value and value-and-gradient.
 
-    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS]     # e.g. 50,100,200 1,4 (the defaults)
+    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS] [--peer]   # e.g. 50,100,200 1,4 (the defaults)
 
 The objective is ``tune_paper_cloc(stage="simulated")``'s (:func:`cloc_jax.paper.tuning.paper_tuning_problem`)
 as a function of the tuner's unconstrained coordinates (:func:`cloc_jax.loop_objective_function`),
 at the anneal's final temperature; ``S`` starts near the printed CLOC (rows of ``U``). Prints, per
 ``S``: the first call (compile included) and the best of three later calls, of the jitted value
 and of :meth:`~cloc_jax.LoopObjectiveFunction.value_and_grad` (what ``tune_loop`` runs each step).
+
+``--peer``: also the value-and-gradient of session 7's reset derivative (:func:`_earlier_reset_fn`:
+linearized at the precomputed table's values, the reset rematerialized with nothing saved, so the
+table was a residual of the reset pass's ``lax.cond``), compiled in the same process and timed
+interleaved with the current one (five calls each), with the largest difference of the results.
 """
 
 from __future__ import annotations
@@ -37,8 +42,72 @@ def _timed(f, *a, rep=3):
     return first, best
 
 
+def _earlier_reset_fn(K, kind):
+    """Session 7's (c4239a7) reset step: the current values, the derivative linearized at the
+    precomputed table (``table + (rebuilt - stop_gradient(rebuilt))``), no saved instant."""
+    from cloc_jax import _sim_core as sc
+    from cloc_jax._sim_flow import flow_table
+
+    def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table):
+        beta1 = sc._refine(z, bracket, packed, kd, dt, table)
+        return sc._reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, kind=kind, fast=True)
+
+    reset = jax.custom_jvp(value)
+
+    @reset.defjvp
+    def _jvp(primals, tangents):
+        z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table = primals
+        sg = jax.lax.stop_gradient
+        out = value(*primals)
+        beta1 = sg(sc._refine(z, bracket, packed, kd, dt, table))
+
+        def tail(z, z_end, since, packed, dt, temperature, dwell):
+            tab = flow_table(packed[:packed.shape[1]], kd, K)
+            tab = table + (tab - sg(tab))
+            return sc._reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, tab, beta1, kind=kind,
+                                  fast=False)
+
+        t = (tangents[0], tangents[1], tangents[3], tangents[4], tangents[6], tangents[7], tangents[8])
+        _, t_out = jax.jvp(tail, (z, z_end, since, packed, dt, temperature, dwell), t)
+        return out, t_out
+
+    return reset
+
+
+def _peer(fn, U, last):
+    """Current and earlier reset derivative, one process, interleaved calls."""
+    from cloc_jax import _sim_core as sc
+    cur_fn, cur_pol = sc._reset_fn, sc._RESET_POLICY
+    progs = {}
+    for name, (f, pol) in (("earlier", (_earlier_reset_fn, None)), ("current", (cur_fn, cur_pol))):
+        sc._reset_fn, sc._RESET_POLICY = f, pol  # read when the program is traced
+        try:
+            prog = jax.jit(lambda U, s: fn.value_and_grad(U, s))
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(prog(U, last))
+            progs[name] = (prog, res, time.perf_counter() - t0)
+        finally:
+            sc._reset_fn, sc._RESET_POLICY = cur_fn, cur_pol
+    diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(progs["earlier"][1]),
+                                                               jax.tree_util.tree_leaves(progs["current"][1])))
+    times = {k: [] for k in progs}
+    for _ in range(5):
+        for k, (prog, _, _) in progs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(prog(U, last))
+            times[k].append(time.perf_counter() - t0)
+    med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+    for k in progs:
+        print(f"  {k:8s} value_and_grad: first call {progs[k][2]:6.1f} s, then median {med[k]:.3f} s "
+              f"(best {min(times[k]):.3f})", flush=True)
+    print(f"  earlier / current (medians): {med['earlier'] / med['current']:.2f}x; largest |difference| of "
+          f"value and gradient {diff:.1e}", flush=True)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    peer = "--peer" in argv
+    argv = [a for a in argv if a != "--peer"]
     bws = tuple(float(b) for b in (argv[0] if argv else "50,100,200").split(","))
     starts = tuple(int(s) for s in (argv[1] if len(argv) > 1 else "1,4").split(","))
     t0 = time.perf_counter()
@@ -55,6 +124,8 @@ def main(argv=None):
         print(f"S={S} value:          first call {c:6.1f} s, then {t:.3f} s", flush=True)
         c, t = _timed(vg, U, last)
         print(f"S={S} value_and_grad: first call {c:6.1f} s, then {t:.3f} s", flush=True)
+        if peer:
+            _peer(fn, U, last)
 
 
 if __name__ == "__main__":

@@ -160,10 +160,10 @@ def run_requests(loops_b: Mapping[str, Loop], reqs, n_bits: int, temperature, re
                 timing = Smoothed(t0 if temperature is None else temperature)
             else:
                 timing = as_timing(kind)
-            # block=1: every step on its own. The block path made the paper's 3-bandwidth value-and-gradient
-            # (4 starts) slower, 3.64 s against 2.52 s a call, and the value no faster (0.165 against 0.175 s;
-            # python -m benchmarks.tune_step_cost 50,100,200 4). Likely cause, not measured: in reverse mode
-            # its step-by-step groups (a fori_loop) keep the batch's block outputs for every group
+            # block=1: every step on its own. The block path makes the paper's 3-bandwidth value-and-gradient
+            # (4 starts) slower: 4.8 s against 1.7-2.1 s a call in session 8 (3.64 against 2.52 s in session 7),
+            # the value no faster (python -m benchmarks.tune_step_cost 50,100,200 4; the runs of 2400 steps cross
+            # in about half of the steps, so most blocks also run step by step). Cause in reverse mode not measured
             sim = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
                                  n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1)
             weight = jnp.where(sim.reset, sim.reset_weight, 0.0)
