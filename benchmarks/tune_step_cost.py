@@ -8,10 +8,11 @@ at the anneal's final temperature; ``S`` starts near the printed CLOC (rows of `
 ``S``: the first call (compile included) and the best of three later calls, of the jitted value
 and of :meth:`~cloc_jax.LoopObjectiveFunction.value_and_grad` (what ``tune_loop`` runs each step).
 
-``--peer``: also the value-and-gradient of session 7's reset derivative (:func:`_earlier_reset_fn`:
-linearized at the precomputed table's values, the reset rematerialized with nothing saved, so the
-table was a residual of the reset pass's ``lax.cond``), compiled in the same process and timed
-interleaved with the current one (five calls each), with the largest difference of the results.
+``--peer``: also the value-and-gradient of session 7's reset derivative
+(``_reset_fn(K, kind, "precomputed")``: linearized at the precomputed table's values, the reset
+rematerialized with nothing saved, so the table was a residual of the reset pass's ``lax.cond``),
+compiled in the same process and timed interleaved with the current one (five calls each), with
+the largest difference of the results.
 """
 
 from __future__ import annotations
@@ -42,44 +43,16 @@ def _timed(f, *a, rep=3):
     return first, best
 
 
-def _earlier_reset_fn(K, kind):
-    """Session 7's (c4239a7) reset step: the current values, the derivative linearized at the
-    precomputed table (``table + (rebuilt - stop_gradient(rebuilt))``), no saved instant."""
-    from cloc_jax import _sim_core as sc
-    from cloc_jax._sim_flow import flow_table
-
-    def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table):
-        beta1 = sc._refine(z, bracket, packed, kd, dt, table)
-        return sc._reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, kind=kind, fast=True)
-
-    reset = jax.custom_jvp(value)
-
-    @reset.defjvp
-    def _jvp(primals, tangents):
-        z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table = primals
-        sg = jax.lax.stop_gradient
-        out = value(*primals)
-        beta1 = sg(sc._refine(z, bracket, packed, kd, dt, table))
-
-        def tail(z, z_end, since, packed, dt, temperature, dwell):
-            tab = flow_table(packed[:packed.shape[1]], kd, K)
-            tab = table + (tab - sg(tab))
-            return sc._reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, tab, beta1, kind=kind,
-                                  fast=False)
-
-        t = (tangents[0], tangents[1], tangents[3], tangents[4], tangents[6], tangents[7], tangents[8])
-        _, t_out = jax.jvp(tail, (z, z_end, since, packed, dt, temperature, dwell), t)
-        return out, t_out
-
-    return reset
-
-
 def _peer(fn, U, last):
     """Current and earlier reset derivative, one process, interleaved calls."""
     from cloc_jax import _sim_core as sc
     cur_fn, cur_pol = sc._reset_fn, sc._RESET_POLICY
+
+    def earlier(K, kind):
+        return cur_fn(K, kind, "precomputed")
+
     progs = {}
-    for name, (f, pol) in (("earlier", (_earlier_reset_fn, None)), ("current", (cur_fn, cur_pol))):
+    for name, (f, pol) in (("earlier", (earlier, None)), ("current", (cur_fn, cur_pol))):
         sc._reset_fn, sc._RESET_POLICY = f, pol  # read when the program is traced
         try:
             prog = jax.jit(lambda U, s: fn.value_and_grad(U, s))

@@ -242,7 +242,7 @@ def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta
 
 
 @functools.lru_cache(maxsize=None)
-def _reset_fn(K: int, kind: str):
+def _reset_fn(K: int, kind: str, linearize_on: str = "rebuilt"):
     """One member's reset step (:func:`_refine`, then :func:`_reset_tail`), fast where no derivative
     is taken and differentiable where one is.
 
@@ -258,7 +258,9 @@ def _reset_fn(K: int, kind: str):
     reverse mode never accumulates a cotangent for the ``(K + 1, N, N)`` table at every step.
     Reverse mode rematerializes the reset from its inputs with the refined instant saved
     (``_RESET_POLICY``), so the precomputed table is no residual of the reset pass's ``lax.cond``
-    (which returns every branch's residuals from every branch, zeros where not taken)."""
+    (which returns every branch's residuals from every branch, zeros where not taken).
+    ``linearize_on="precomputed"`` (with no saved instant) is the earlier design, kept as the
+    same-process peer of ``python -m benchmarks.tune_step_cost --peer``."""
 
     def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table):
         beta1 = _refine(z, bracket, packed, kd, dt, table)
@@ -277,6 +279,8 @@ def _reset_fn(K: int, kind: str):
         def tail(z, z_end, since, packed, dt, temperature, dwell):
             # the table rebuilt from E_kd (values and derivative), not the precomputed one
             tab = flow_table(packed[:packed.shape[1]], kd, K)
+            if linearize_on == "precomputed":
+                tab = table + (tab - sg(tab))  # the precomputed values, the rebuilt table's derivative
             return _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, tab, beta1, kind=kind, fast=False)
 
         t = (tangents[0], tangents[1], tangents[3], tangents[4], tangents[6], tangents[7], tangents[8])
