@@ -23,17 +23,31 @@ matrix is ``Phi = e^{A (T - tau_m)} S_m ... S_1 e^{A tau_1}``. The orbit attract
 every eigenvalue of ``Phi`` (Floquet multiplier) lies inside the unit circle. Without resets
 ``Phi = e^{A T}``: the base linear loop's stability.
 
+Numerics. Everything runs in balanced coordinates (a power-of-two diagonal similarity of the
+flow matrix, ``scipy.linalg.matrix_balance``; the multipliers are invariant under it): on the
+paper's CLOC the raw flows over a fraction of a slow period lose the reset signal (``|rl| ~
+1e-6`` at the resets of the orbit instead of ~1e-11). The rate ``c . f_k-`` in the denominator is
+not taken as that dot product: its terms reach 1e13 on the paper's CLOC (the shaping filter's
+fast last stage) and at a few Hz the rate is 1e-4 (it came out 57 times too large, or with the
+wrong sign, or exactly 0, read as a graze). It is the central secant of ``rl`` along the exact
+pre-reset flow over ``+-delta`` (``delta = 2.5e-5 T``, at most a quarter of the gap to the previous
+reset), which agrees with the secants at ``4 delta`` and ``delta / 2.5`` to 0.5 % there and with the
+dot product to 1e-5 where the dot product is well conditioned.
+
 numpy only (a Pade-13 matrix exponential, Higham 2005), so no program is compiled for it.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from ._closed_loop import closed_loop
 
-__all__ = ["sine_orbit_multiplier"]
+__all__ = ["orbit_multiplier", "orbit_resets", "sine_orbit_multiplier", "loop_matrices"]
 
+_SECANT = 2.5e-5  # half-width of the secant of rl at a reset, in periods
+_RATE_NOISE = 100.0  # a rate within this many times its rounding bound is a graze
 _THETA13 = 5.371920351148152  # Higham (2005), Table 2.3, m = 13
 # Pade [13/13] coefficients of exp, b_0..b_13 (Higham 2005, eq. 2.3)
 _B = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
@@ -95,6 +109,21 @@ def loop_matrices(loop) -> tuple:
 
 def orbit_multiplier(matrices, omega: float, amplitude: float, reset_times) -> float:
     """:func:`sine_orbit_multiplier` from the loop's :func:`loop_matrices`."""
+    return _orbit(matrices, omega, amplitude, reset_times)[0]
+
+
+def orbit_resets(matrices, omega: float, amplitude: float, reset_times):
+    """``(rl, rate)`` of the periodic orbit at each reset instant (sorted), just before the reset:
+    the reset signal (~0 when the instants are those of a periodic solution) and its time
+    derivative (the central secant of the module docstring); arrays, NaN past a failure."""
+    _, rl, rate = _orbit(matrices, omega, amplitude, reset_times)
+    m = len(np.asarray(reset_times).reshape(-1))
+    pad = [np.nan] * (m - len(rl))
+    return np.array(list(rl) + pad), np.array(list(rate) + pad)
+
+
+def _orbit(matrices, omega, amplitude, reset_times):
+    """``(multiplier, rl values, rates)`` of the orbit through ``reset_times``."""
     A, B, J, c_rl, d_rl = matrices
     n = A.shape[0]
     T = 2 * np.pi / omega
@@ -106,30 +135,48 @@ def orbit_multiplier(matrices, omega: float, amplitude: float, reset_times) -> f
     M[n + 1, n] = -omega
     R = np.eye(n + 2)
     R[:n, :n] = J
+    c_aug = np.concatenate([c_rl, [d_rl, 0.0]])
+    # balanced coordinates z = D zb (D a power of two per state): Mb = D^-1 M D, Rb = D^-1 R D, cb = c D
+    _, (d, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    M, R, c_aug = M * d[None, :] / d[:, None], R * d[None, :] / d[:, None], c_aug * d
+    Ab, Jb, cb = M[:n, :n], R[:n, :n], c_aug[:n]
     hs = np.diff(np.concatenate([[0.0], taus, [T]]))
+    eps = np.finfo(np.float64).eps
+    rls, rates = [], []
+    inf = float("inf")
     with np.errstate(all="ignore"):
         flows = [_expm(M * h) for h in hs]
         P = flows[0]
         for E in flows[1:]:
             P = E @ R @ P
-        g0 = np.array([0.0, amplitude])  # a [sin 0, cos 0]
+        g0 = np.array([0.0, amplitude]) / d[n:]  # a [sin 0, cos 0]
         G = np.eye(n) - P[:n, :n]
         if not np.all(np.isfinite(P)) or np.linalg.cond(G) > 1e14:
-            return float("inf")
+            return inf, rls, rates
         x0 = np.linalg.solve(G, P[:n, n:] @ g0)
         z = np.concatenate([x0, g0])
         phi = flows[0][:n, :n]
         for k, tau in enumerate(taus):
-            z = flows[k] @ z if k == 0 else flows[k] @ (R @ z)
-            x_minus, (s, c) = z[:n], z[n:]
-            x_plus = J @ x_minus
-            f_minus, f_plus = A @ x_minus + B * s, A @ x_plus + B * s
-            rate = c_rl @ f_minus + d_rl * omega * c  # d/dt of rl = c x + d r just before the reset
-            scale = np.abs(c_rl) @ np.abs(f_minus) + abs(d_rl * omega * c)
-            if not abs(rate) > 1e-12 * scale:
-                return float("inf")  # grazing: the reset instant does not depend smoothly on the state
-            S = J + np.outer(f_plus - J @ f_minus, c_rl) / rate
+            start = z if k == 0 else R @ z  # just after the previous reset (or at t = 0)
+            z = flows[k] @ start
+            x_minus = z[:n]
+            x_plus = Jb @ x_minus
+            u = M[:n, n] * z[n]
+            f_minus, f_plus = Ab @ x_minus + u, Ab @ x_plus + u
+            # d/dt of rl = c x + d r just before the reset: central secant on the pre-reset flow
+            delta = min(_SECANT * T, 0.25 * hs[k])
+            if not delta > 0:
+                return inf, rls, rates  # two resets at one instant
+            E_b, E_f = _expm(M * (hs[k] - delta)), _expm(M * delta)
+            z_b, z_f = E_b @ start, E_f @ z
+            rate = (c_aug @ z_f - c_aug @ z_b) / (2 * delta)
+            rls.append(float(c_aug @ z))
+            rates.append(float(rate))
+            noise = eps * (np.abs(c_aug) @ (np.abs(E_f) @ np.abs(z)) + np.abs(c_aug) @ (np.abs(E_b) @ np.abs(start)))
+            if not abs(rate) > _RATE_NOISE * noise / (2 * delta):
+                return inf, rls, rates  # grazing: the reset instant does not depend smoothly on the state
+            S = Jb + np.outer(f_plus - Jb @ f_minus, cb) / rate
             phi = flows[k + 1][:n, :n] @ S @ phi
         if not np.all(np.isfinite(phi)):
-            return float("inf")
-        return float(np.max(np.abs(np.linalg.eigvals(phi)))) if n else 0.0
+            return inf, rls, rates
+        return (float(np.max(np.abs(np.linalg.eigvals(phi)))) if n else 0.0), rls, rates
