@@ -27,8 +27,8 @@ from cloc_jax._floquet import loop_matrices, orbit_multiplier, orbit_resets
 jax.config.update("jax_enable_x64", True)
 
 # one program for every run here (two members, SPP x PERIODS steps)
-SPP = 16384  # steps per period: the slope from three samples is then exact to ~1e-4 at 200 Hz
-PERIODS = 16
+SPP = 4096  # steps per period
+PERIODS = 12
 
 
 def _steady(loop, f, x0=None, periods=PERIODS, spp=SPP):

@@ -38,7 +38,8 @@ def _same(a, b, tol=1e-10, states=False):
     assert np.array_equal(np.asarray(a.diverged_step), np.asarray(b.diverged_step))
 
 
-@pytest.mark.parametrize("block", [16, 7])
+# block 7 does not divide the chunk (a partial last block); block 16, the default, in the tests below
+@pytest.mark.parametrize("block", [7])
 def test_sine_batch_equals_step_by_step(cloc, block):
     # each frequency with its own dt; 7 does not divide the chunk: the chunk is rounded up to whole blocks
     f = np.array([20.0, 130.0, 300.0])
