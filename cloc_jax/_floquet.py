@@ -44,7 +44,7 @@ import scipy.linalg
 
 from ._closed_loop import closed_loop
 
-__all__ = ["orbit_multiplier", "orbit_resets", "sine_orbit_multiplier", "loop_matrices"]
+__all__ = ["loop_matrices", "orbit_multiplier", "orbit_multipliers", "orbit_resets", "sine_orbit_multiplier"]
 
 _SECANT = 2.5e-5  # half-width of the secant of rl at a reset, in periods
 _RATE_NOISE = 100.0  # a rate within this many times its rounding bound is a graze
@@ -56,11 +56,19 @@ _B = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 118735379642
 
 
 def _expm(a):
-    """Scaling and squaring with the degree-13 Pade approximant (Higham 2005, Algorithm 2.3)."""
-    norm = float(np.max(np.sum(np.abs(a), axis=0))) if a.size else 0.0
-    s = max(0, int(np.ceil(np.log2(norm / _THETA13)))) if norm > 0 else 0
-    a = a / 2.0**s
-    eye = np.eye(a.shape[0])
+    """``exp`` of each matrix of a stack ``a`` (..., n, n): scaling and squaring with the degree-13
+    Pade approximant (Higham 2005, Algorithm 2.3), each matrix with its own number of squarings
+    ``s`` (the others hold while it squares). One vectorized pass for a whole sweep's flows: numpy's
+    per-call cost (a few us) times ~10 products per matrix was 0.12 s of a 64-frequency sweep."""
+    a = np.asarray(a, np.float64)
+    if a.size == 0:
+        return np.broadcast_to(np.eye(a.shape[-1]), a.shape).copy()
+    norm = np.max(np.sum(np.abs(a), axis=-2), axis=-1)  # the 1-norm of each matrix
+    ok = np.isfinite(norm) & (norm > 0)
+    s = np.where(ok, np.ceil(np.log2(np.where(ok, norm, 1.0) / _THETA13)), 0.0)
+    s = np.maximum(s, 0.0).astype(np.int64)
+    a = a / (2.0 ** s)[..., None, None]
+    eye = np.eye(a.shape[-1])
     a2 = a @ a
     a4 = a2 @ a2
     a6 = a4 @ a2
@@ -68,8 +76,8 @@ def _expm(a):
     u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
     v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye
     r = np.linalg.solve(v - u, v + u)
-    for _ in range(s):
-        r = r @ r
+    for i in range(int(s.max(initial=0))):
+        r = np.where((i < s)[..., None, None], r @ r, r)
     return r
 
 
@@ -109,21 +117,29 @@ def loop_matrices(loop) -> tuple:
 
 def orbit_multiplier(matrices, omega: float, amplitude: float, reset_times) -> float:
     """:func:`sine_orbit_multiplier` from the loop's :func:`loop_matrices`."""
-    return _orbit(matrices, omega, amplitude, reset_times)[0]
+    return float(orbit_multipliers(matrices, [omega], amplitude, [reset_times])[0])
+
+
+def orbit_multipliers(matrices, omegas, amplitude: float, reset_times) -> np.ndarray:
+    """:func:`orbit_multiplier` at many frequencies at once (a sweep): ``omegas`` (F,) rad/s,
+    ``reset_times`` a sequence of F arrays (each period's instants). The matrix exponentials of
+    all frequencies are one vectorized computation; returns the F multipliers."""
+    return np.array([res[0] for res in _orbits(matrices, omegas, amplitude, reset_times)])
 
 
 def orbit_resets(matrices, omega: float, amplitude: float, reset_times):
     """``(rl, rate)`` of the periodic orbit at each reset instant (sorted), just before the reset:
     the reset signal (~0 when the instants are those of a periodic solution) and its time
     derivative (the central secant of the module docstring); arrays, NaN past a failure."""
-    _, rl, rate = _orbit(matrices, omega, amplitude, reset_times)
+    _, rl, rate = _orbits(matrices, [omega], amplitude, [reset_times])[0]
     m = len(np.asarray(reset_times).reshape(-1))
     pad = [np.nan] * (m - len(rl))
     return np.array(list(rl) + pad), np.array(list(rate) + pad)
 
 
-def _orbit(matrices, omega, amplitude, reset_times):
-    """``(multiplier, rl values, rates)`` of the orbit through ``reset_times``."""
+def _setup(matrices, omega, reset_times):
+    """Balanced flow data of one frequency: ``(M, R, c_aug, d, taus, hs, deltas)`` and the flow
+    times whose exponentials :func:`_orbit` needs (the segments, then per reset the secant's two)."""
     A, B, J, c_rl, d_rl = matrices
     n = A.shape[0]
     T = 2 * np.pi / omega
@@ -139,13 +155,36 @@ def _orbit(matrices, omega, amplitude, reset_times):
     # balanced coordinates z = D zb (D a power of two per state): Mb = D^-1 M D, Rb = D^-1 R D, cb = c D
     _, (d, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
     M, R, c_aug = M * d[None, :] / d[:, None], R * d[None, :] / d[:, None], c_aug * d
-    Ab, Jb, cb = M[:n, :n], R[:n, :n], c_aug[:n]
     hs = np.diff(np.concatenate([[0.0], taus, [T]]))
+    deltas = np.minimum(_SECANT * T, 0.25 * hs[:-1])
+    times = np.concatenate([hs, hs[:-1] - deltas, deltas])
+    return (M, R, c_aug, d, taus, hs, deltas), times
+
+
+def _orbits(matrices, omegas, amplitude, reset_times):
+    """``(multiplier, rl values, rates)`` of the orbit through each frequency's ``reset_times``."""
+    setups = [_setup(matrices, float(w), rt) for w, rt in zip(omegas, reset_times)]
+    with np.errstate(all="ignore"):
+        stack = [su[0][0][None] * su[1][:, None, None] for su in setups]
+        flows = _expm(np.concatenate(stack)) if stack else None
+    out, i = [], 0
+    for data, times in setups:
+        out.append(_orbit(matrices[0].shape[0], data, flows[i:i + times.size], amplitude))
+        i += times.size
+    return out
+
+
+def _orbit(n, data, exps, amplitude):
+    """``(multiplier, rl values, rates)`` of one orbit from its :func:`_setup` data and the
+    exponentials of its flow times."""
+    M, R, c_aug, d, taus, _, deltas = data
+    m = taus.size
+    flows, E_bs, E_fs = exps[:m + 1], exps[m + 1:2 * m + 1], exps[2 * m + 1:]
+    Ab, Jb, cb = M[:n, :n], R[:n, :n], c_aug[:n]
     eps = np.finfo(np.float64).eps
     rls, rates = [], []
     inf = float("inf")
     with np.errstate(all="ignore"):
-        flows = [_expm(M * h) for h in hs]
         P = flows[0]
         for E in flows[1:]:
             P = E @ R @ P
@@ -156,7 +195,7 @@ def _orbit(matrices, omega, amplitude, reset_times):
         x0 = np.linalg.solve(G, P[:n, n:] @ g0)
         z = np.concatenate([x0, g0])
         phi = flows[0][:n, :n]
-        for k, tau in enumerate(taus):
+        for k in range(m):
             start = z if k == 0 else R @ z  # just after the previous reset (or at t = 0)
             z = flows[k] @ start
             x_minus = z[:n]
@@ -164,10 +203,10 @@ def _orbit(matrices, omega, amplitude, reset_times):
             u = M[:n, n] * z[n]
             f_minus, f_plus = Ab @ x_minus + u, Ab @ x_plus + u
             # d/dt of rl = c x + d r just before the reset: central secant on the pre-reset flow
-            delta = min(_SECANT * T, 0.25 * hs[k])
+            delta = deltas[k]
             if not delta > 0:
                 return inf, rls, rates  # two resets at one instant
-            E_b, E_f = _expm(M * (hs[k] - delta)), _expm(M * delta)
+            E_b, E_f = E_bs[k], E_fs[k]
             z_b, z_f = E_b @ start, E_f @ z
             rate = (c_aug @ z_f - c_aug @ z_b) / (2 * delta)
             rls.append(float(c_aug @ z))

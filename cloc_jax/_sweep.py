@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
-from ._floquet import loop_matrices, orbit_multiplier, sine_orbit_multiplier
+from ._floquet import loop_matrices, orbit_multipliers, sine_orbit_multiplier
 from ._loop import Loop
 from ._references import Reference, sine
 from ._reset_timing import as_regularization, as_timing
@@ -134,13 +134,15 @@ def _periods(t_settle: float, f_max: float) -> int:
     return n
 
 
-def _multiplier(matrices, omega, amplitude, reset, frac, dt, spp):
-    """:func:`cloc_jax._floquet.sine_orbit_multiplier` on the resets of one simulated period (steps
-    ``reset`` with fractions ``frac``, starting where the sine starts a period); ``matrices`` from
-    :func:`cloc_jax._floquet.loop_matrices`."""
-    k = np.nonzero(np.asarray(reset))[0]
-    taus = np.mod((k + np.asarray(frac)[k]) * dt, spp * dt)
-    return orbit_multiplier(matrices, omega, amplitude, taus)
+def _multipliers(matrices, omegas, amplitude, resets, fracs, dts, spp):
+    """:func:`cloc_jax._floquet.orbit_multipliers` on the resets of one simulated period of each
+    frequency (steps ``resets[i]`` with fractions ``fracs[i]``, starting where the sine starts a
+    period); ``matrices`` from :func:`cloc_jax._floquet.loop_matrices`."""
+    taus = []
+    for reset, frac, dt in zip(resets, fracs, dts):
+        k = np.nonzero(np.asarray(reset))[0]
+        taus.append(np.mod((k + np.asarray(frac)[k]) * dt, spp * dt))
+    return orbit_multipliers(matrices, omegas, amplitude, taus)
 
 
 def default_settle_time(loop: Loop, tol: float = 1e-6) -> float:
@@ -283,8 +285,7 @@ def sensitivity_sweep(loop: Loop, freqs_hz, *, steps_per_period: int = 128, ampl
         when = ", ".join(f"{fi:g} Hz at t = {k * d:.4g} s" for fi, k, d in zip(f[bad], div[bad], dts[bad]))
         raise ArithmeticError(f"the closed loop diverged ({when}: |y| or |e| out of bounds)")
     mats = loop_matrices(loop)
-    mult = np.array([_multiplier(mats, 2 * np.pi * fi, float(amplitude), lst, fr, d, spp)
-                     for fi, lst, fr, d in zip(f, last, frac, dts)])
+    mult = _multipliers(mats, 2 * np.pi * f, float(amplitude), last, frac, dts, spp)
     attracting = mult < 1.0
     if not np.all(attracting):
         warnings.warn(
