@@ -9,7 +9,10 @@ simulator (validated against event-exact references elsewhere) is the independen
   dot product ``c . f`` of the rate has terms of 1e13: at 1.73 Hz it gave 4.6e-3 for 7.6e-4, or
   exactly 0, read as a graze; and at 50 Hz);
 - the largest multiplier is the per-period decay of a small perturbation of the simulated steady
-  state.
+  state;
+- a sweep's multipliers (all exponentials as one stack, each matrix its own squarings) are those of
+  each frequency alone, and the stack's exponentials are scipy's within the rounding of their
+  squarings.
 """
 
 from __future__ import annotations
@@ -88,3 +91,46 @@ def test_largest_multiplier_is_the_decay_of_a_perturbation(bw, f):
     # periods 4 to 12: past the faster modes, above the rounding floor (1e-12 of a state's size)
     est = (d[12] / d[4]) ** (1.0 / 8)
     assert math.isfinite(est) and abs(est - mu) <= 0.02 * mu, (est, mu, d)
+
+
+def test_stacked_exponentials_match_scipy_matrix_by_matrix():
+    # the sweep's exponentials are one stack, each matrix with its own number of squarings (0 to ~25
+    # here): a mask that squares the wrong members, or scales by the stack's largest norm, shows as
+    # a relative error far above rounding in the matrices of small norm
+    import scipy.linalg
+
+    from cloc_jax._floquet import _expm
+
+    A = np.asarray(closed_loop(cj.paper_example("cloc", 100.0)).A, np.float64)
+    _, (d, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    Ab = A * d[None, :] / d[:, None]
+    hs = np.array([0.0, 1e-9, 3e-7, 1e-5, 2.5e-3, 0.3])  # 1-norms from 0 to ~1e7
+    got = _expm(Ab[None] * hs[:, None, None])
+    eps = np.finfo(np.float64).eps
+    for h, E in zip(hs, got):
+        # the stack computes each matrix as it alone would (same scaling, same products)
+        np.testing.assert_array_equal(E, _expm(Ab * h))
+        # and agrees with scipy's (Al-Mohy and Higham 2009) within the rounding that s squarings
+        # amplify, ~2^s eps ~ ||A h||_1 eps (measured: 2.3e-9 relative at ||A h||_1 = 1e8)
+        ref = scipy.linalg.expm(Ab * h)
+        tol = 10 * eps * max(1.0, float(np.max(np.sum(np.abs(Ab * h), axis=0))))
+        assert np.max(np.abs(E - ref)) <= tol * max(1.0, np.max(np.abs(ref))), h
+
+
+def test_a_sweeps_multipliers_are_those_of_each_frequency_alone():
+    # orbit_multipliers (one stack of exponentials for all frequencies) against one call each
+    from cloc_jax._floquet import orbit_multipliers
+
+    loop = cj.paper_example("cloc", 100.0)
+    mats = loop_matrices(loop)
+    fs = np.array([1.7301957388458942, 20.0, 51.79474679231211, 300.0])
+    out = cj.simulate_batch(loop, [cj.sine(float(f)) for f in fs], 12 * 512, 1.0 / (512 * fs), block=1)
+    taus = []
+    for i, f in enumerate(fs):
+        k = np.nonzero(np.asarray(out.reset[i])[-512:])[0]
+        taus.append((k + np.asarray(out.reset_frac[i])[-512:][k]) / (512 * f))
+    assert all(t.size >= 2 for t in taus)
+    batched = orbit_multipliers(mats, 2 * np.pi * fs, 1.0, taus)
+    alone = np.array([orbit_multiplier(mats, 2 * np.pi * f, 1.0, t) for f, t in zip(fs, taus)])
+    assert np.all(np.isfinite(batched)) and np.all(batched < 1)  # attracting orbits: a meaningful comparison
+    np.testing.assert_allclose(batched, alone, rtol=1e-12)
