@@ -18,6 +18,14 @@ from cloc_jax._pytree import replace
 N_BITS = 24
 
 
+def _jit(fn, *args, **kw):
+    """``fn(*args, **kw)`` as one compiled program (the arguments constants of it): a simulation
+    called eagerly runs its setup as hundreds of small kernels, and an eager gradient compiles its
+    forward and backward parts apart (measured on the block-path gradient test: 51 s eager, 26 s
+    jitted)."""
+    return jax.jit(lambda: fn(*args, **kw))()
+
+
 @pytest.fixture(scope="module")
 def cloc():
     return cj.paper_example("cloc", 100.0)
@@ -46,8 +54,8 @@ def test_sine_batch_equals_step_by_step(cloc, block):
     dts = 1.0 / (512 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     kw = dict(n_bits=N_BITS, return_states=True)
-    a = cj.simulate_batch(cloc, refs, 2048, dts, block=block, **kw)
-    b = cj.simulate_batch(cloc, refs, 2048, dts, block=1, **kw)
+    a = _jit(cj.simulate_batch, cloc, refs, 2048, dts, block=block, **kw)
+    b = _jit(cj.simulate_batch, cloc, refs, 2048, dts, block=1, **kw)
     _same(a, b, states=True)
     assert np.all(np.asarray(b.reset).sum(axis=1) >= 8)  # resets in many blocks
 
@@ -59,9 +67,10 @@ def test_step_batch_with_regularization_n_active_and_divergence(cloc):
     kps = np.asarray(cloc.kp) * np.array([0.8, 1.0, 1.25, 1.6])
     loops = [cloc.replace(kp=float(k)) for k in kps]
     reg = cj.Regularization(dwell=2e-4, band=0.0, relative=0.3)  # dwell longer than a block
-    kw = dict(n_bits=N_BITS, regularization=reg, divergence_bound=0.765, n_active=np.array([3000, 1237, 3000, 2001]))
-    a = cj.simulate_batch(loops, cj.step(), 3000, 1e-5, block=16, **kw)
-    b = cj.simulate_batch(loops, cj.step(), 3000, 1e-5, block=1, **kw)
+    kw = dict(n_bits=N_BITS, regularization=reg, divergence_bound=0.765, n_active=np.array([3000, 1237, 3000, 2001]),
+              delay=0.0)  # the stacked loops are traced under jit: no plant delay, said as a float
+    a = _jit(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=16, **kw)
+    b = _jit(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=1, **kw)
     _same(a, b)
     div = np.asarray(b.diverged_step)
     assert np.any(div >= 0) and np.any(div < 0), div  # both kinds in the batch
@@ -73,8 +82,8 @@ def test_smooth_surrogate_equals_step_by_step(cloc):
     dts = 1.0 / (400 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     kw = dict(n_bits=N_BITS, method=cj.Smoothed(0.05))
-    a = cj.simulate_batch(cloc, refs, 1600, dts, block=16, **kw)
-    b = cj.simulate_batch(cloc, refs, 1600, dts, block=1, **kw)
+    a = _jit(cj.simulate_batch, cloc, refs, 1600, dts, block=16, **kw)
+    b = _jit(cj.simulate_batch, cloc, refs, 1600, dts, block=1, **kw)
     _same(a, b)
     np.testing.assert_allclose(np.asarray(a.reset_weight), np.asarray(b.reset_weight), rtol=0, atol=1e-9)
 
@@ -93,8 +102,8 @@ def test_gradients_equal_step_by_step(cloc):
     # two programs, not four: reverse mode is the transpose of the block path's own JVP (a wrong
     # block JVP makes g16 wrong too), and forward = reverse mode step by step is checked in
     # test_sim_gradients; so reverse mode with blocks against forward mode step by step covers both
-    g16 = jax.grad(loss)(p, 16)
-    fwd1 = jax.jacfwd(loss)(p, 1)
+    g16 = jax.jit(jax.grad(loss), static_argnums=1)(p, 16)
+    fwd1 = jax.jit(jax.jacfwd(loss), static_argnums=1)(p, 1)
     assert np.all(np.isfinite(np.asarray(g16))) and np.all(np.abs(np.asarray(g16)) > 0)
     np.testing.assert_allclose(np.asarray(g16), np.asarray(fwd1), rtol=1e-8, atol=0)
 
