@@ -26,6 +26,12 @@ N_BITS = 24
 _single = functools.partial(jax.jit(cj.simulate_arrays, static_argnames=("n_steps", "n_bits", "delay")), delay=0.0)
 
 
+def _jit(fn, *args, **kw):
+    """``fn(*args, **kw)`` as one compiled program (its arguments constants): called eagerly, a
+    batch runs its setup as hundreds of small kernels (the batch calls below: ~2x the time)."""
+    return jax.jit(lambda: fn(*args, **kw))()
+
+
 @pytest.fixture(scope="module")
 def cloc():
     return cj.paper_example("cloc", 100.0)
@@ -46,7 +52,7 @@ def test_batch_of_frequencies_each_with_its_dt_equals_single_runs(cloc):
     dts = 1.0 / (512 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     n = 2048
-    out = cj.simulate_batch(cloc, refs, n, dts, n_bits=N_BITS, slots=2)
+    out = _jit(cj.simulate_batch, cloc, refs, n, dts, n_bits=N_BITS, slots=2)
     assert out.e.shape == (f.size, n + 1)
     singles = [_single(cloc, r, n_steps=n, dt=float(d), n_bits=N_BITS) for r, d in zip(refs, dts)]
     _members_equal(out, singles)
@@ -61,7 +67,8 @@ def test_batch_of_parameter_sets_equals_single_runs_and_warm_starts(cloc):
     loops = [cloc.replace(kp=float(k)) for k in kps]
     x0 = np.zeros((3, cj.closed_loop(cloc).n_states))
     x0[1, 0] = 1e-3
-    out = cj.simulate_batch(loops, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0, n_active=np.array([1500, 1200, 900]))
+    out = _jit(cj.simulate_batch, loops, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0,
+               n_active=np.array([1500, 1200, 900]), delay=0.0)  # stacked under jit: the delay as a float
     singles = [_single(lp, cj.step(), n_steps=1500, dt=1e-5, n_bits=N_BITS, x0=x0[i], n_active=na)
                for i, (lp, na) in enumerate(zip(loops, (1500, 1200, 900)))]
     _members_equal(out, singles)
@@ -72,12 +79,12 @@ def test_vmap_with_axis_name_equals_the_batch(cloc):
     f = np.array([30.0, 80.0, 200.0])
     dts = jnp.asarray(1.0 / (512 * f))
     refs = cj.Reference(jnp.ones(3), jnp.asarray(2 * np.pi * f), jnp.zeros(3), None, kind="sine")
-    batch = cj.simulate_batch(cloc, [cj.sine(float(fi)) for fi in f], 1024, dts, n_bits=N_BITS)
+    batch = _jit(cj.simulate_batch, cloc, [cj.sine(float(fi)) for fi in f], 1024, dts, n_bits=N_BITS)
 
     def one(ref, dt):
         return cj.simulate_arrays(cloc, ref, 1024, dt, n_bits=N_BITS, delay=0.0, axis_name="members")
 
-    vm = jax.vmap(one, axis_name="members")(refs, dts)
+    vm = jax.jit(jax.vmap(one, axis_name="members"))(refs, dts)
     np.testing.assert_allclose(np.asarray(vm.e), np.asarray(batch.e), rtol=0, atol=1e-12)
     assert np.array_equal(np.asarray(vm.reset), np.asarray(batch.reset))
 
