@@ -29,9 +29,12 @@ from cloc_jax._floquet import loop_matrices, orbit_multiplier, orbit_resets
 
 jax.config.update("jax_enable_x64", True)
 
-# one program for every run here (two members, SPP x PERIODS steps)
+# one program for every run here (two members, SPP x PERIODS steps): the loop, reference, dt and
+# x0 traced, so the paper's CLOC at every bandwidth and frequency shares it (an eager call runs its
+# setup as hundreds of small kernels each time)
 SPP = 4096  # steps per period
 PERIODS = 12
+_batch = jax.jit(cj.simulate_batch, static_argnames=("n_steps", "return_states", "block", "delay"))
 
 
 def _steady(loop, f, x0=None, periods=PERIODS, spp=SPP):
@@ -39,7 +42,7 @@ def _steady(loop, f, x0=None, periods=PERIODS, spp=SPP):
     dt = 1.0 / (f * spp)
     n_loop = closed_loop(loop).n_states
     x0 = np.zeros((2, n_loop)) if x0 is None else x0
-    out = cj.simulate_batch(loop, cj.sine(f), periods * spp, dt, x0=x0, return_states=True, block=1)
+    out = _batch(loop, cj.sine(f), n_steps=periods * spp, dt=dt, x0=x0, return_states=True, block=1, delay=0.0)
     return out, dt, n_loop
 
 
