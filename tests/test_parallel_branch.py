@@ -245,7 +245,8 @@ def simulated():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = cj.simulate(loop, cj.step(), T_END, DT)
-        batch = cj.simulate_batch([loop, other], cj.sine(SINE_W / (2 * np.pi)), N_STEPS, DT)
+        batch = jax.jit(lambda: cj.simulate_batch([loop, other], cj.sine(SINE_W / (2 * np.pi)), N_STEPS, DT,
+                                                  delay=0.0))()  # one program, not the setup's small kernels
     out = {"step": (np.asarray(res.t), np.asarray(res.y), np.asarray(res.e), np.asarray(res.reset_times),
                     simulate_exact(loop, ("step", 1.0), T_END, h_max=0.02))}
     for i, (name, lp) in enumerate((("sine", loop), ("sine, other branch", other))):
