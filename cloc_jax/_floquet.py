@@ -138,7 +138,7 @@ def orbit_resets(matrices, omega: float, amplitude: float, reset_times):
 
 
 def _setup(matrices, omega, reset_times):
-    """Balanced flow data of one frequency: ``(M, R, c_aug, d, taus, hs, deltas)`` and the flow
+    """Balanced flow data of one frequency: ``(M, R, c_aug, d, taus, deltas)`` and the flow
     times whose exponentials :func:`_orbit` needs (the segments, then per reset the secant's two)."""
     A, B, J, c_rl, d_rl = matrices
     n = A.shape[0]
@@ -158,7 +158,7 @@ def _setup(matrices, omega, reset_times):
     hs = np.diff(np.concatenate([[0.0], taus, [T]]))
     deltas = np.minimum(_SECANT * T, 0.25 * hs[:-1])
     times = np.concatenate([hs, hs[:-1] - deltas, deltas])
-    return (M, R, c_aug, d, taus, hs, deltas), times
+    return (M, R, c_aug, d, taus, deltas), times
 
 
 def _orbits(matrices, omegas, amplitude, reset_times):
@@ -177,7 +177,7 @@ def _orbits(matrices, omegas, amplitude, reset_times):
 def _orbit(n, data, exps, amplitude):
     """``(multiplier, rl values, rates)`` of one orbit from its :func:`_setup` data and the
     exponentials of its flow times."""
-    M, R, c_aug, d, taus, _, deltas = data
+    M, R, c_aug, d, taus, deltas = data
     m = taus.size
     flows, E_bs, E_fs = exps[:m + 1], exps[m + 1:2 * m + 1], exps[2 * m + 1:]
     Ab, Jb, cb = M[:n, :n], R[:n, :n], c_aug[:n]
