@@ -22,6 +22,7 @@ import math
 import jax
 import numpy as np
 import pytest
+from jit_call import jit_call
 
 import cloc_jax as cj
 from cloc_jax._closed_loop import closed_loop
@@ -127,7 +128,7 @@ def test_a_sweeps_multipliers_are_those_of_each_frequency_alone():
     loop = cj.paper_example("cloc", 100.0)
     mats = loop_matrices(loop)
     fs = np.array([1.7301957388458942, 20.0, 51.79474679231211, 300.0])
-    out = cj.simulate_batch(loop, [cj.sine(float(f)) for f in fs], 12 * 512, 1.0 / (512 * fs), block=1)
+    out = jit_call(cj.simulate_batch, loop, [cj.sine(float(f)) for f in fs], 12 * 512, 1.0 / (512 * fs), block=1)
     taus = []
     for i, f in enumerate(fs):
         k = np.nonzero(np.asarray(out.reset[i])[-512:])[0]

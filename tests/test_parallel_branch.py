@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jit_call import jit_call
 from reference_sim import simulate_exact
 
 import cloc_jax as cj
@@ -245,8 +246,7 @@ def simulated():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = cj.simulate(loop, cj.step(), T_END, DT)
-        batch = jax.jit(lambda: cj.simulate_batch([loop, other], cj.sine(SINE_W / (2 * np.pi)), N_STEPS, DT,
-                                                  delay=0.0))()  # one program, not the setup's small kernels
+        batch = jit_call(cj.simulate_batch, [loop, other], cj.sine(SINE_W / (2 * np.pi)), N_STEPS, DT, delay=0.0)
     out = {"step": (np.asarray(res.t), np.asarray(res.y), np.asarray(res.e), np.asarray(res.reset_times),
                     simulate_exact(loop, ("step", 1.0), T_END, h_max=0.02))}
     for i, (name, lp) in enumerate((("sine", loop), ("sine, other branch", other))):

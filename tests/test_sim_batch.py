@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from compile_counter import backend_compiles
+from jit_call import jit_call
 
 import cloc_jax as cj
 
@@ -24,12 +25,6 @@ N_BITS = 24
 # compiles its scan anew for every member (~6 s each); under jit each call signature compiles once.
 # The loop is traced too, so its plant delay must be given: delay=0.0, the paper plant's (none).
 _single = functools.partial(jax.jit(cj.simulate_arrays, static_argnames=("n_steps", "n_bits", "delay")), delay=0.0)
-
-
-def _jit(fn, *args, **kw):
-    """``fn(*args, **kw)`` as one compiled program (its arguments constants): called eagerly, a
-    batch runs its setup as hundreds of small kernels (the batch calls below: ~2x the time)."""
-    return jax.jit(lambda: fn(*args, **kw))()
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +47,7 @@ def test_batch_of_frequencies_each_with_its_dt_equals_single_runs(cloc):
     dts = 1.0 / (512 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     n = 2048
-    out = _jit(cj.simulate_batch, cloc, refs, n, dts, n_bits=N_BITS, slots=2)
+    out = jit_call(cj.simulate_batch, cloc, refs, n, dts, n_bits=N_BITS, slots=2)
     assert out.e.shape == (f.size, n + 1)
     singles = [_single(cloc, r, n_steps=n, dt=float(d), n_bits=N_BITS) for r, d in zip(refs, dts)]
     _members_equal(out, singles)
@@ -67,7 +62,7 @@ def test_batch_of_parameter_sets_equals_single_runs_and_warm_starts(cloc):
     loops = [cloc.replace(kp=float(k)) for k in kps]
     x0 = np.zeros((3, cj.closed_loop(cloc).n_states))
     x0[1, 0] = 1e-3
-    out = _jit(cj.simulate_batch, loops, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0,
+    out = jit_call(cj.simulate_batch, loops, cj.step(), 1500, 1e-5, n_bits=N_BITS, x0=x0,
                n_active=np.array([1500, 1200, 900]), delay=0.0)  # stacked under jit: the delay as a float
     singles = [_single(lp, cj.step(), n_steps=1500, dt=1e-5, n_bits=N_BITS, x0=x0[i], n_active=na)
                for i, (lp, na) in enumerate(zip(loops, (1500, 1200, 900)))]
@@ -79,7 +74,7 @@ def test_vmap_with_axis_name_equals_the_batch(cloc):
     f = np.array([30.0, 80.0, 200.0])
     dts = jnp.asarray(1.0 / (512 * f))
     refs = cj.Reference(jnp.ones(3), jnp.asarray(2 * np.pi * f), jnp.zeros(3), None, kind="sine")
-    batch = _jit(cj.simulate_batch, cloc, [cj.sine(float(fi)) for fi in f], 1024, dts, n_bits=N_BITS)
+    batch = jit_call(cj.simulate_batch, cloc, [cj.sine(float(fi)) for fi in f], 1024, dts, n_bits=N_BITS)
 
     def one(ref, dt):
         return cj.simulate_arrays(cloc, ref, 1024, dt, n_bits=N_BITS, delay=0.0, axis_name="members")

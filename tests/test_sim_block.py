@@ -11,19 +11,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jit_call import jit_call
 
 import cloc_jax as cj
 from cloc_jax._pytree import replace
 
 N_BITS = 24
-
-
-def _jit(fn, *args, **kw):
-    """``fn(*args, **kw)`` as one compiled program (the arguments constants of it): a simulation
-    called eagerly runs its setup as hundreds of small kernels, and an eager gradient compiles its
-    forward and backward parts apart (measured on the block-path gradient test: 51 s eager, 26 s
-    jitted)."""
-    return jax.jit(lambda: fn(*args, **kw))()
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +47,8 @@ def test_sine_batch_equals_step_by_step(cloc, block):
     dts = 1.0 / (512 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     kw = dict(n_bits=N_BITS, return_states=True)
-    a = _jit(cj.simulate_batch, cloc, refs, 2048, dts, block=block, **kw)
-    b = _jit(cj.simulate_batch, cloc, refs, 2048, dts, block=1, **kw)
+    a = jit_call(cj.simulate_batch, cloc, refs, 2048, dts, block=block, **kw)
+    b = jit_call(cj.simulate_batch, cloc, refs, 2048, dts, block=1, **kw)
     _same(a, b, states=True)
     assert np.all(np.asarray(b.reset).sum(axis=1) >= 8)  # resets in many blocks
 
@@ -69,8 +62,8 @@ def test_step_batch_with_regularization_n_active_and_divergence(cloc):
     reg = cj.Regularization(dwell=2e-4, band=0.0, relative=0.3)  # dwell longer than a block
     kw = dict(n_bits=N_BITS, regularization=reg, divergence_bound=0.765, n_active=np.array([3000, 1237, 3000, 2001]),
               delay=0.0)  # the stacked loops are traced under jit: no plant delay, said as a float
-    a = _jit(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=16, **kw)
-    b = _jit(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=1, **kw)
+    a = jit_call(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=16, **kw)
+    b = jit_call(cj.simulate_batch, loops, cj.step(), 3000, 1e-5, block=1, **kw)
     _same(a, b)
     div = np.asarray(b.diverged_step)
     assert np.any(div >= 0) and np.any(div < 0), div  # both kinds in the batch
@@ -82,8 +75,8 @@ def test_smooth_surrogate_equals_step_by_step(cloc):
     dts = 1.0 / (400 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     kw = dict(n_bits=N_BITS, method=cj.Smoothed(0.05))
-    a = _jit(cj.simulate_batch, cloc, refs, 1600, dts, block=16, **kw)
-    b = _jit(cj.simulate_batch, cloc, refs, 1600, dts, block=1, **kw)
+    a = jit_call(cj.simulate_batch, cloc, refs, 1600, dts, block=16, **kw)
+    b = jit_call(cj.simulate_batch, cloc, refs, 1600, dts, block=1, **kw)
     _same(a, b)
     np.testing.assert_allclose(np.asarray(a.reset_weight), np.asarray(b.reset_weight), rtol=0, atol=1e-9)
 

@@ -101,8 +101,8 @@ def test_convergence_measure_sees_a_slow_drift():
     the module docstring of cloc_jax._sweep): after 400 periods the last two periods are alike,
     but the middle one is not. The per-period norms here come from a separate simulate_arrays
     run from the same start."""
-    import jax
     import jax.numpy as jnp
+    from jit_call import jit_call
 
     loop = cj.paper_example("cloc", 100)
     f, spp, n_per = 1700.0, 32, 400
@@ -111,8 +111,7 @@ def test_convergence_measure_sees_a_slow_drift():
     a = assemble(loop)
     w = 2 * np.pi * f
     x0 = np.imag(np.linalg.solve(1j * w * np.eye(a["n"]) - a["A"], a["Br"]))
-    out = jax.jit(lambda: cj.simulate_arrays(loop, cj.sine(f), n_per * spp, 1 / (f * spp), x0=jnp.asarray(x0),
-                                             delay=0.0))()  # one program, not the setup's small kernels
+    out = jit_call(cj.simulate_arrays, loop, cj.sine(f), n_per * spp, 1 / (f * spp), x0=jnp.asarray(x0), delay=0.0)
     ep = np.sqrt(np.sum(np.asarray(out.e[1:]).reshape(-1, spp) ** 2, axis=1))
     last_two = abs(ep[-1] - ep[-2]) / ep[-1]
     mid = abs(ep[-1] - ep[n_per // 2]) / ep[-1]

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from compile_counter import backend_compiles
+from jit_call import jit_call
 
 import cloc_jax as cj
 from cloc_jax._references import Reference
@@ -122,10 +123,9 @@ def test_annealed_run_ends_on_numbers_the_hard_simulator_reproduces_and_compiles
     # tracking run from the same start (the base linear loop's sinusoidal steady state)
     x0 = _bls_start(loop, 2 * np.pi * F_TRACK, True)
     step_as_sine = Reference(jnp.asarray(1.0), jnp.asarray(0.0), jnp.asarray(np.pi / 2), None, kind="sine")
-    # one jitted program (eagerly the batch's setup runs as hundreds of small kernels)
-    sim = jax.jit(lambda: cj.simulate_batch([loop, loop], [step_as_sine, cj.sine(F_TRACK)], 4 * SPP * N_PER,
-                                            np.array([T_END / N_STEP / 4, 1.0 / (F_TRACK * 4 * SPP)]),
-                                            x0=np.stack([np.zeros_like(x0), x0]), delay=0.0))()
+    sim = jit_call(cj.simulate_batch, [loop, loop], [step_as_sine, cj.sine(F_TRACK)], 4 * SPP * N_PER,
+                   np.array([T_END / N_STEP / 4, 1.0 / (F_TRACK * 4 * SPP)]), x0=np.stack([np.zeros_like(x0), x0]),
+                   delay=0.0)
     step_run = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], sim)
     assert float(step_run.t[-1]) == pytest.approx(T_END, rel=1e-12)
     overshoot = cj.step_metrics(step_run, final_value=1.0).overshoot  # the step's amplitude
