@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -203,6 +204,13 @@ class StepMetrics(NamedTuple):
         return 100.0 * self.overshoot
 
 
+@jax.jit
+def _step_integrals(t, ys, dys, e):
+    """The jnp parts of :func:`step_metrics` as one program: ``(peak_value, itae, iae)``
+    (eagerly they are some forty one-operation programs, each compiled on a first call)."""
+    return peak_value(t, ys, dys), itae(t, e), iae(t, e)
+
+
 def _first_crossing(t, y, dy, level, start=0):
     """First instant after ``t[start]`` where ``y`` reaches ``level`` from below (Hermite root)."""
     above = np.nonzero(y[start:] >= level)[0]
@@ -267,7 +275,8 @@ def step_metrics(result, *, settling_band: float = 0.02, final_value=None) -> St
         raise ValueError("final_value must be non-zero for relative step metrics")
     sgn = np.sign(yf)
     ys, dys = sgn * y, sgn * dy
-    tp, yp = (float(v) for v in peak_value(t, ys, dys))
+    (tp, yp), itae_v, iae_v = _step_integrals(t, ys, dys, e)
+    tp, yp = float(tp), float(yp)
     overshoot = max(0.0, (yp - abs(yf)) / abs(yf))
     t10 = _first_crossing(t, ys, dys, 0.1 * abs(yf))
     t90 = _first_crossing(t, ys, dys, 0.9 * abs(yf))
@@ -285,5 +294,5 @@ def step_metrics(result, *, settling_band: float = 0.02, final_value=None) -> St
         settle = _hermite_root(t, f, sgn_dev * dys, k)
     return StepMetrics(
         overshoot=float(overshoot), peak=float(sgn * yp), peak_time=tp, rise_time=float(rise),
-        settling_time=float(settle), itae=float(itae(t, e)), iae=float(iae(t, e)), final_value=yf,
+        settling_time=float(settle), itae=float(itae_v), iae=float(iae_v), final_value=yf,
     )
