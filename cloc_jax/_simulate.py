@@ -50,7 +50,7 @@ from ._reset_timing import Regularization, ResetTiming, as_regularization, as_ti
 from ._sim_core import SimArrays, run
 from ._sim_flow import bits_for
 from ._sim_system import build, delay_setup, flow_bits, layout, samples
-from ._validate import check_positive, check_scalar, is_concrete, require_x64
+from ._validate import check_positive, check_scalar, is_concrete, outside_traces, require_x64
 
 __all__ = [
     "METHODS",
@@ -133,16 +133,21 @@ def _bits(sys_M, dt, n_bits):
     """The static flow-table size: ``n_bits``, checked against what a concrete loop and dt need
     (a smaller cap would leave the Taylor remainder of an interior flow inaccurate), or that need."""
     if is_concrete(sys_M) and is_concrete(dt):
-        norm = float(jnp.max(jnp.sum(jnp.abs(sys_M), axis=-2)))
-        need = bits_for(norm * float(np.max(np.asarray(dt))))
-        if n_bits is None:
-            return need
-        if int(n_bits) < need:
-            raise ValueError(f"n_bits={int(n_bits)} is below the {need} binary sub-steps this loop needs at "
-                             f"dt={float(np.max(np.asarray(dt))):g} s (||M|| dt = {norm * float(np.max(np.asarray(dt))):.3g}); "
-                             f"pass n_bits >= {need} (cloc_jax.flow_bits) or None")
-        return int(n_bits)
+        return _bits_of_norm(float(jnp.max(jnp.sum(jnp.abs(sys_M), axis=-2))), dt, n_bits)
     return _DEFAULT_BITS if n_bits is None else int(n_bits)
+
+
+def _bits_of_norm(norm: float, dt, n_bits):
+    """:func:`_bits` from the largest ``||M||_1`` of the members and a concrete ``dt``."""
+    dt_max = float(np.max(np.asarray(dt)))
+    need = bits_for(norm * dt_max)
+    if n_bits is None:
+        return need
+    if int(n_bits) < need:
+        raise ValueError(f"n_bits={int(n_bits)} is below the {need} binary sub-steps this loop needs at "
+                         f"dt={dt_max:g} s (||M|| dt = {norm * dt_max:.3g}); "
+                         f"pass n_bits >= {need} (cloc_jax.flow_bits) or None")
+    return int(n_bits)
 
 
 def _stack(items, what):
@@ -152,7 +157,33 @@ def _stack(items, what):
         if td != tdef or any(np.shape(a) != np.shape(b) for a, b in zip(lv, leaves0)):
             raise ValueError(f"{what}[{i}] has another structure than {what}[0] (a batch needs one structure: "
                              "the same blocks and state dimensions)")
+    if is_concrete(items):  # on the host: eagerly, one jnp.stack per leaf is a kernel (and a compile) each
+        return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)
+
+
+def _batch_norm(loops, refs, *, loop_batched, ref_batched, delayed):
+    """The largest ``||M||_1`` over the members (the balanced augmented matrices of :func:`build`)."""
+    sys = jax.vmap(lambda lp, rf: build(lp, rf, delayed), in_axes=(0 if loop_batched else None,
+                                                                   0 if ref_batched else None))(loops, refs)
+    return jnp.max(jnp.sum(jnp.abs(sys.M), axis=-2))
+
+
+_batch_norm_jit = jax.jit(_batch_norm, static_argnames=("loop_batched", "ref_batched", "delayed"))
+
+
+def _batch_impl(loops, refs, dt, timing, reg, divergence_bound, x0, n_active, **static):
+    return _core(loops, refs, dt=dt, timing=timing, reg=reg, divergence_bound=divergence_bound, x0=x0,
+                 n_active=n_active, axis_name=None, **static)
+
+
+# simulate_batch on concrete inputs: one compiled program per structure and static settings, loop
+# parameters, references, dt, x0 and n_active traced. Eagerly, every call traced and compiled the
+# scan again (4.3-5.0 s a call for a 4-member, 2048-step sine batch of the paper's CLOC, 0.02 s
+# through this program; notes of session 11).
+_batch_jit = jax.jit(_batch_impl, static_argnames=(
+    "n_steps", "loop_batched", "ref_batched", "B", "n_bits", "chunk", "checkpoint", "return_states", "delay",
+    "delay_capacity", "slots", "block"))
 
 
 def _batch_size(*sizes):
@@ -226,7 +257,9 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
     under ``jit`` pass the static ones with ``static_argnames``. ``dt > 0``,
     ``divergence_bound > 0`` and ``0 <= n_active <= n_steps`` are checked where they are
     concrete (not traced). For many runs use :func:`simulate_batch` (one batch is far cheaper
-    than ``jax.vmap`` of this function).
+    than ``jax.vmap`` of this function). Called outside any transformation it runs the compiled
+    program that :func:`simulate_batch` runs for one member: the first call of a structure and
+    static settings compiles it, later calls (other parameter values, ``dt``, reference) reuse it.
 
     Parameters
     ----------
@@ -318,6 +351,11 @@ def simulate_arrays(loop: Loop, reference, n_steps: int, dt, *, method="interp",
     reg = as_regularization(regularization)
     _common_checks(dt, divergence_bound, n_active, n_steps)
     reference = as_reference(reference, dt)
+    if axis_name is None and outside_traces():  # the program simulate_batch runs for one member
+        out = _batch_concrete(loop, reference, int(n_steps), dt, False, False, 1, timing, reg, n_bits, chunk,
+                              checkpoint, return_states, delay, delay_capacity, divergence_bound,
+                              None if x0 is None else np.asarray(x0, np.float64)[None], n_active, 1, block)
+        return jax.tree_util.tree_map(lambda a: a[0], out)
     out = _core(loop, reference, int(n_steps), dt, loop_batched=False, ref_batched=False, B=1, timing=timing,
                 reg=reg, n_bits=n_bits, chunk=chunk, checkpoint=checkpoint, return_states=return_states,
                 delay=delay, delay_capacity=delay_capacity, divergence_bound=divergence_bound,
@@ -334,6 +372,9 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
                    block: int | None = None) -> SimArrays:
     """Simulate a batch of B runs at once (one compiled program; the cost of a reset is paid only by
     the members that reset in that step). Jittable and differentiable like :func:`simulate_arrays`.
+    Called outside any transformation it dispatches to one compiled program per structure, member
+    count and static settings (the loops' parameters, references, ``dt``, ``x0`` and
+    ``n_active`` are its arguments), so a second call with other values compiles nothing.
 
     The members share the loop structure (blocks and state dimensions), the reference kind,
     ``n_steps`` and the static settings; they may differ in every parameter value, reference
@@ -436,10 +477,36 @@ def simulate_batch(loops, references, n_steps: int, dt, *, method="interp", temp
     nb_x0 = int(np.shape(x0)[0]) if x0 is not None and np.ndim(x0) == 2 else None
     nb_na = int(np.shape(n_active)[0]) if n_active is not None and np.ndim(n_active) == 1 else None
     B = _batch_size(nb_loop, nb_ref, nb_dt, nb_x0, nb_na)
+    if axis_name is None and outside_traces():
+        return _batch_concrete(lp, rf, int(n_steps), dt, loop_b, ref_b, B, timing, reg, n_bits, chunk, checkpoint,
+                               return_states, delay, delay_capacity, divergence_bound, x0, n_active, slots, block)
     return _core(lp, rf, int(n_steps), dt, loop_batched=loop_b, ref_batched=ref_b, B=B, timing=timing, reg=reg,
                  n_bits=n_bits, chunk=chunk, checkpoint=checkpoint, return_states=return_states, delay=delay,
                  delay_capacity=delay_capacity, divergence_bound=divergence_bound, x0=x0, n_active=n_active,
                  slots=slots, axis_name=axis_name, block=block)
+
+
+def _batch_concrete(lp, rf, n_steps, dt, loop_b, ref_b, B, timing, reg, n_bits, chunk, checkpoint, return_states,
+                    delay, delay_capacity, divergence_bound, x0, n_active, slots, block):
+    """:func:`simulate_batch` outside any trace: the static settings decided here on the host (as
+    ``_core`` decides them from concrete values), then the shared compiled program."""
+    loop0 = jax.tree_util.tree_map(lambda a: a[0], lp) if loop_b else lp
+    dt = np.asarray(dt, np.float64)
+    dset = delay_setup(loop0, dt, delay, delay_capacity)
+    delayed = dset is not None
+    one = not (loop_b or ref_b)  # vmap needs a member axis somewhere
+    norm = float(_batch_norm_jit(jax.tree_util.tree_map(lambda a: np.asarray(a)[None], lp) if one else lp, rf,
+                                 loop_batched=loop_b or one, ref_batched=ref_b, delayed=delayed))
+    n_bits = _bits_of_norm(norm, dt, n_bits)
+    if x0 is not None:
+        x0 = np.asarray(x0, np.float64)
+    if n_active is not None:
+        n_active = np.asarray(n_active)
+    return _batch_jit(lp, rf, jnp.asarray(dt), timing, reg, jnp.asarray(float(divergence_bound)), x0, n_active,
+                      n_steps=n_steps, loop_batched=loop_b, ref_batched=ref_b, B=B, n_bits=int(n_bits), chunk=chunk,
+                      checkpoint=bool(n_steps > _CHECKPOINT_ABOVE) if checkpoint is None else bool(checkpoint),
+                      return_states=bool(return_states), delay=0.0 if dset is None else dset[0],
+                      delay_capacity=None if dset is None else dset[1], slots=slots, block=block)
 
 
 def _bucket(n: int) -> int:

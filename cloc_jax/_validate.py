@@ -30,6 +30,16 @@ def is_concrete(x) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
 
 
+def outside_traces() -> bool:
+    """True when no JAX transformation (``jit``, ``grad``, ``vmap``) is tracing the caller: values
+    computed here are concrete, and an entry point may dispatch to its own compiled program."""
+    try:
+        from jax._src.core import trace_state_clean
+    except ImportError:  # pragma: no cover - a JAX without it: probe for a tracer
+        return not isinstance(jax.numpy.zeros(()), jax.core.Tracer)
+    return bool(trace_state_clean())
+
+
 def require_x64(where: str) -> None:
     """Warn (once per call site) when float64 is off: results would be float32."""
     if not jax.config.jax_enable_x64:

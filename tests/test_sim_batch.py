@@ -20,10 +20,10 @@ import cloc_jax as cj
 
 N_BITS = 24
 
-# The judge of every batch member: its own single run, simulate_arrays under one jit (dt, x0 and
-# n_active traced, as the batch traces them). Called eagerly with a Python-float dt it retraces and
-# compiles its scan anew for every member (~6 s each); under jit each call signature compiles once.
-# The loop is traced too, so its plant delay must be given: delay=0.0, the paper plant's (none).
+# The judge of every batch member: its own single run, simulate_arrays traced under one jit (dt, x0
+# and n_active traced, as the batch traces them): the inline path, not the program it dispatches to
+# when called on concrete values. The loop is traced too, so its plant delay must be given:
+# delay=0.0, the paper plant's (none).
 _single = functools.partial(jax.jit(cj.simulate_arrays, static_argnames=("n_steps", "n_bits", "delay")), delay=0.0)
 
 
@@ -82,6 +82,35 @@ def test_vmap_with_axis_name_equals_the_batch(cloc):
     vm = jax.jit(jax.vmap(one, axis_name="members"))(refs, dts)
     np.testing.assert_allclose(np.asarray(vm.e), np.asarray(batch.e), rtol=0, atol=1e-12)
     assert np.array_equal(np.asarray(vm.reset), np.asarray(batch.reset))
+
+
+def test_called_on_concrete_values_one_compiled_program_serves_every_call(cloc):
+    # outside any transformation simulate_batch and simulate_arrays dispatch to a compiled program
+    # (eagerly each call used to trace and compile its scan again, seconds a call); it gives what the
+    # traced inline path gives, and other values of the same structure compile nothing
+    f = np.array([40.0, 90.0, 210.0])
+    dts = 1.0 / (256 * f)
+    refs = [cj.sine(float(fi)) for fi in f]
+    other = cj.paper_cloc(140.0, zeta=3.0, eta=8.0, gamma=0.2, kappa=1.2)
+    loops = [cloc, other, cloc]
+    eager = cj.simulate_batch(loops, refs, 1024, dts, n_bits=N_BITS)
+    traced = jit_call(cj.simulate_batch, loops, refs, 1024, dts, n_bits=N_BITS, delay=0.0)
+    _members_equal(eager, [jax.tree_util.tree_map(lambda a: a[i], traced) for i in range(3)], tol=1e-12)
+    one = cj.simulate_arrays(cloc, refs[1], 1024, dts[1], n_bits=N_BITS)
+    _members_equal(jax.tree_util.tree_map(lambda a: a[None], one),
+                   [_single(cloc, refs[1], n_steps=1024, dt=float(dts[1]), n_bits=N_BITS)], tol=1e-12)
+    f2 = np.array([25.0, 60.0, 333.0])
+    with backend_compiles() as names:
+        b2 = cj.simulate_batch([other, cloc, other], [cj.sine(float(fi)) for fi in f2], 1024, 1.0 / (300 * f2),
+                               n_bits=N_BITS)
+        o2 = cj.simulate_arrays(other, cj.sine(70.0), 1024, 1.0 / (300 * 70.0), n_bits=N_BITS)
+    assert names == [], names
+    assert np.all(np.asarray(b2.reset).sum(axis=1) >= 4) and int(np.asarray(o2.reset).sum()) >= 4
+    tau = 2.5e-4  # a plant input delay: the ring buffer's capacity is decided on the host
+    delayed = cloc.replace(plant=cj.ss(cloc.plant.A, cloc.plant.B, cloc.plant.C, cloc.plant.D, delay=tau))
+    e1 = cj.simulate_batch(delayed, cj.step(), 800, np.array([1e-5, 2e-5]), n_bits=N_BITS)
+    t1 = jit_call(cj.simulate_batch, delayed, cj.step(), 800, np.array([1e-5, 2e-5]), n_bits=N_BITS, delay=tau)
+    _members_equal(e1, [jax.tree_util.tree_map(lambda a: a[i], t1) for i in range(2)], tol=1e-12)
 
 
 def test_simulate_shares_its_program_across_loops_of_one_structure(cloc):
