@@ -58,7 +58,7 @@ _B = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 118735379642
 def _expm(a):
     """``exp`` of each matrix of a stack ``a`` (..., n, n): scaling and squaring with the degree-13
     Pade approximant (Higham 2005, Algorithm 2.3), each matrix with its own number of squarings
-    ``s`` (the others hold while it squares). One vectorized pass for a whole sweep's flows: numpy's
+    ``s``. One vectorized pass for a whole sweep's flows: numpy's
     per-call cost (a few us) times ~10 products per matrix was 0.12 s of a 64-frequency sweep."""
     a = np.asarray(a, np.float64)
     if a.size == 0:
@@ -76,9 +76,17 @@ def _expm(a):
     u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
     v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye
     r = np.linalg.solve(v - u, v + u)
-    for i in range(int(s.max(initial=0))):
-        r = np.where((i < s)[..., None, None], r @ r, r)
-    return r
+    # the squarings: sorted by their count, the i-th squares only the prefix of matrices with s > i
+    # (sum(s) products instead of max(s) per matrix: 8,412 instead of 15,325 on a 64-frequency sweep)
+    shape = r.shape
+    r, s = r.reshape((-1,) + shape[-2:]), s.reshape(-1)
+    order = np.argsort(-s, kind="stable")
+    rs, ss = r[order], s[order]
+    for i in range(int(ss.max(initial=0))):
+        k = int(np.count_nonzero(ss > i))
+        rs[:k] = rs[:k] @ rs[:k]
+    r[order] = rs
+    return r.reshape(shape)
 
 
 def sine_orbit_multiplier(loop, omega: float, amplitude: float, reset_times) -> float:
