@@ -496,8 +496,8 @@ def _make_step(sys: System, lay: Layout, c: _Consts, reg, bound, n_active, sampl
             cap = delay[0]
             u_new = _dot(sys.cu, z_keep)
             pos = jnp.mod(k + 1, cap)
-            upd = buf.at[:, pos].set(u_new)
-            carry = carry._replace(buf=jnp.where(active[:, None], upd, buf))
+            # one element written per member (a select of the whole buffer would copy cap samples a step)
+            carry = carry._replace(buf=buf.at[:, pos].set(jnp.where(active, u_new, buf[:, pos])))
         ys = {"out": out, "reset": fire, "frac": jnp.where(fire, frac, 1.0), "weight": jnp.where(fire, weight, 0.0),
               "extra": jnp.where(keep, extra, 0), "supp": supp & keep, "z": z_keep}
         return carry, ys

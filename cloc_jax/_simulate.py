@@ -84,6 +84,10 @@ _DEFAULT_SLOTS = 1
 # process against 9.0-10.2 s without, for a run about 15 ms shorter.
 _DEFAULT_BLOCK = 16
 _BLOCK_ABOVE = 100_000
+# simulate's ring buffer of past plant inputs holds at least this many samples (4 KiB), so the
+# delays of up to 1021 steps share one compiled program (the delay tests' three dt, three programs
+# with capacities 128/256/512 before)
+_MIN_DELAY_CAP = 1024
 
 
 class SimulationDivergedError(ArithmeticError):
@@ -808,7 +812,9 @@ def simulate(loop: Loop, reference, t_end, dt, *, method="interp", temperature=N
     if delay > 0:
         if delay < float(dt) * (1 - 1e-9):
             raise ValueError(f"dt must be <= the plant's input delay ({delay:g} s) to simulate it, got dt={float(dt):g} s")
-        cap = max(8, 2 ** math.ceil(math.log2(math.floor(delay / float(dt) + 1e-9) + 3)))  # shared compiles
+        # shared compiles: at least _MIN_DELAY_CAP samples (a step writes one and reads two, whatever
+        # the length), powers of two above
+        cap = max(_MIN_DELAY_CAP, 2 ** math.ceil(math.log2(math.floor(delay / float(dt) + 1e-9) + 3)))
     n_run = _bucket(n)
     _check_memory(n_run, loop, return_states, t_end, dt)
     _warn_coarse(reference, float(dt))
