@@ -92,25 +92,23 @@ def test_called_on_concrete_values_one_compiled_program_serves_every_call(cloc):
     dts = 1.0 / (256 * f)
     refs = [cj.sine(float(fi)) for fi in f]
     other = cj.paper_cloc(140.0, zeta=3.0, eta=8.0, gamma=0.2, kappa=1.2)
-    loops = [cloc, other, cloc]
-    eager = cj.simulate_batch(loops, refs, 1024, dts, n_bits=N_BITS)
-    traced = jit_call(cj.simulate_batch, loops, refs, 1024, dts, n_bits=N_BITS, delay=0.0)
-    _members_equal(eager, [jax.tree_util.tree_map(lambda a: a[i], traced) for i in range(3)], tol=1e-12)
-    one = cj.simulate_arrays(cloc, refs[1], 1024, dts[1], n_bits=N_BITS)
-    _members_equal(jax.tree_util.tree_map(lambda a: a[None], one),
-                   [_single(cloc, refs[1], n_steps=1024, dt=float(dts[1]), n_bits=N_BITS)], tol=1e-12)
+    eager = cj.simulate_batch([cloc, other, cloc], refs, 1024, dts, n_bits=N_BITS)
+    one = cj.simulate_arrays(other, refs[1], 1024, dts[1], n_bits=N_BITS)  # the one-member program
+    _members_equal(jax.tree_util.tree_map(lambda a: a[1:2], eager), [one])
     f2 = np.array([25.0, 60.0, 333.0])
     with backend_compiles() as names:
         b2 = cj.simulate_batch([other, cloc, other], [cj.sine(float(fi)) for fi in f2], 1024, 1.0 / (300 * f2),
                                n_bits=N_BITS)
-        o2 = cj.simulate_arrays(other, cj.sine(70.0), 1024, 1.0 / (300 * 70.0), n_bits=N_BITS)
+        o2 = cj.simulate_arrays(cloc, cj.sine(70.0), 1024, 1.0 / (300 * 70.0), n_bits=N_BITS)
     assert names == [], names
     assert np.all(np.asarray(b2.reset).sum(axis=1) >= 4) and int(np.asarray(o2.reset).sum()) >= 4
-    tau = 2.5e-4  # a plant input delay: the ring buffer's capacity is decided on the host
+    # against the traced inline path, with a plant input delay (its ring buffer decided on the host)
+    tau = 2.5e-4
     delayed = cloc.replace(plant=cj.ss(cloc.plant.A, cloc.plant.B, cloc.plant.C, cloc.plant.D, delay=tau))
     e1 = cj.simulate_batch(delayed, cj.step(), 800, np.array([1e-5, 2e-5]), n_bits=N_BITS)
     t1 = jit_call(cj.simulate_batch, delayed, cj.step(), 800, np.array([1e-5, 2e-5]), n_bits=N_BITS, delay=tau)
     _members_equal(e1, [jax.tree_util.tree_map(lambda a: a[i], t1) for i in range(2)], tol=1e-12)
+    assert int(np.asarray(e1.reset).sum()) >= 4
 
 
 def test_simulate_shares_its_program_across_loops_of_one_structure(cloc):
