@@ -168,7 +168,7 @@ def run_requests(loops_b: Mapping[str, Loop], reqs, n_bits: int, temperature, re
                                  n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1)
             weight = jnp.where(sim.reset, sim.reset_weight, 0.0)
             fields = dict(t=sim.t, e=sim.e, r=sim.r, y=sim.y, dy=sim.dy, reset=sim.reset, reset_weight=weight,
-                          n_extra=sim.n_extra)
+                          n_extra=sim.n_extra, rl=sim.reset_signal)
             for j, i in enumerate(members):
                 out[i] = {k: v[j * S:(j + 1) * S] for k, v in fields.items()}
     return out

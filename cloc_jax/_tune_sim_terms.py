@@ -35,7 +35,8 @@ from ._reset_timing import as_timing
 from ._tune_terms import FrequencySet, combine_values, select_loops
 from ._validate import check_int, check_positive, is_concrete
 
-__all__ = ["ChatterTerm", "SimRequest", "StepTerm", "TrackingTerm", "hermite_peak", "timing_key"]
+__all__ = ["ChatterTerm", "MAX_LOBES", "SimRequest", "StepTerm", "TrackingTerm", "excess_lobes", "hermite_peak",
+           "timing_key"]
 
 
 def timing_key(method) -> tuple:
@@ -169,10 +170,51 @@ class TrackingTerm(FrequencySet):
         return self
 
 
+#: Lobes of the reset signal a period holds at most, for :func:`excess_lobes` (static).
+MAX_LOBES = 32
+
+
+def excess_lobes(rl, reset, max_resets):
+    """``sum sqrt(h_i / h_max)`` over the ``ceil((n - max_resets) / 2)`` lowest lobes of one period
+    of the reset signal (pure jnp, differentiable in ``rl``): the depth of the extra crossings.
+
+    ``rl`` (P,) are the samples of a period (the value at the end of each step), ``reset`` (P,) the
+    steps that reset, ``n`` their number. The lobes are the stretches between consecutive resets
+    (the one before the first and the one after the last are one lobe: the period wraps), each of
+    height ``h_i = max |rl|`` over it. A pair of resets beyond the main ones is born where the
+    signal dips across zero and back: the lobe between them is the dip's depth, which falls
+    continuously to 0 as the pair merges and vanishes (its two neighbours become one lobe: ``n``
+    falls by 2, hence half the excess). So this measure is continuous where the reset count jumps,
+    and its gradient says how to make an extra pair vanish; the count itself is flat in the
+    parameters once the resets are hard. ``sqrt``: the nearer a pair is to vanishing, the steeper
+    the descent to it. Lobes beyond :data:`MAX_LOBES` are not seen."""
+    reset = reset.astype(jnp.int32)
+    n = jnp.sum(reset)
+    seg = jnp.cumsum(reset)  # a reset step's sample (the end of the step) opens the next lobe
+    seg = jnp.where(seg >= n, 0, seg)  # after the last reset: the first lobe again (the period wraps)
+    seg = jnp.minimum(seg, MAX_LOBES - 1)
+    a = jnp.abs(rl)
+    # each lobe's height is its largest sample: found without derivative, then taken by a sum (the
+    # derivative of a scatter-max is NaN for an empty segment's -inf)
+    top = jax.ops.segment_max(jax.lax.stop_gradient(a), seg, num_segments=MAX_LOBES)
+    at = jax.lax.stop_gradient(a) == top[seg]
+    cnt = jax.ops.segment_sum(at.astype(a.dtype), seg, num_segments=MAX_LOBES)
+    h = jax.ops.segment_sum(jnp.where(at, a, 0.0), seg, num_segments=MAX_LOBES) / jnp.maximum(cnt, 1.0)
+    exists = (jnp.arange(MAX_LOBES) < jnp.maximum(n, 1)) & (cnt > 0)
+    h = jnp.where(exists, h, jnp.inf)  # lobes that do not exist
+    h_max = jnp.max(jnp.where(jnp.isfinite(h), h, 0.0))
+    low = jnp.sort(h)
+    rank = jnp.arange(MAX_LOBES)
+    take = (rank < jnp.ceil((n - max_resets) / 2)) & jnp.isfinite(low)
+    ratio = jnp.where(take, low, 0.0) / jnp.where(h_max > 0, h_max, 1.0)
+    return jnp.sum(jnp.where(take, jnp.sqrt(jnp.where(take & (ratio > 0), ratio, 1.0)), 0.0))
+
+
 @dataclasses.dataclass(frozen=True)
 class ChatterTerm(FrequencySet):
     """Reset chatter in steady sine tracking: ``relu(resets in the last period - max_resets)^2 +
-    crossings the steps could not resolve``, averaged over loops and frequencies.
+    crossings the steps could not resolve + depth * excess lobes``, averaged over loops and
+    frequencies.
 
     The runs are those of a :class:`TrackingTerm` with the same ``freqs_hz``, ``loops``,
     ``steps_per_period``, ``n_periods`` and ``method`` (the objective runs them once). The
@@ -194,6 +236,11 @@ class ChatterTerm(FrequencySet):
         As :class:`TrackingTerm` (defaults 256, 3, ``"interp"``).
     max_resets : float
         Resets per period that cost nothing, >= 0; default 2 (the describing function's two).
+    depth : float
+        Weight (>= 0) of :func:`excess_lobes` of the last period, the part of the term with a
+        gradient: the count and the unresolved crossings are flat in the parameters once the
+        resets are hard (the annealed runs end there), so without it the descent cannot remove a
+        crossing pair. Default 0 (the count alone, as the built-in result was tuned).
     name : str
         Key of the term in the result's ``terms``; default ``"chatter"``.
     """
@@ -205,6 +252,7 @@ class ChatterTerm(FrequencySet):
     n_periods: int = 3
     method: object = "interp"
     max_resets: float = 2.0
+    depth: float = 0.0
     name: str = "chatter"
     reference = None
     combine = "mean"
@@ -219,7 +267,11 @@ class ChatterTerm(FrequencySet):
         for out in sims:
             count = jnp.sum(out["reset_weight"].reshape(-1, spp)[-1])
             unresolved = jnp.sum(out["n_extra"].reshape(-1, spp)[-1]).astype(jnp.float64)
-            vals.append(jax.nn.relu(count - self.max_resets) ** 2 + unresolved)
+            v = jax.nn.relu(count - self.max_resets) ** 2 + unresolved
+            if self.depth:
+                v = v + self.depth * excess_lobes(out["rl"][1:].reshape(-1, spp)[-1],
+                                                  out["reset"].reshape(-1, spp)[-1], self.max_resets)
+            vals.append(v)
         return jnp.mean(jnp.stack(vals))
 
     def prepared(self, loops):
@@ -227,6 +279,8 @@ class ChatterTerm(FrequencySet):
         check_int("n_periods", self.n_periods, minimum=1)
         if not (math.isfinite(float(self.max_resets)) and self.max_resets >= 0):
             raise ValueError(f"ChatterTerm max_resets must be a number >= 0, got {self.max_resets!r}")
+        if not (math.isfinite(float(self.depth)) and self.depth >= 0):
+            raise ValueError(f"ChatterTerm depth must be a number >= 0, got {self.depth!r}")
         timing_key(self.method)
         self.check_frequencies(loops)
         return self

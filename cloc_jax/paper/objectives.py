@@ -35,7 +35,7 @@ __all__ = ["DEFAULT_WEIGHTS", "DF_WEIGHTS", "DF_PM_FLOORS_DEG", "paper_objective
            "df_sensitivity", "pid_sensitivity", "pid_step_overshoot", "printed_tracking_ratios"]
 
 DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 2.0, "chatter": 1.0, "stability": 1.0,
-                   "phase_margin": 0.02}
+                   "phase_margin": 0.02, "chatter_depth": 0.0}
 DF_WEIGHTS = {"tracking_df": 10.0, "phase_margin": 1.0, "phase_margin_floor": 1.0, "phase_slope": 0.0}
 DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 
@@ -64,7 +64,10 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       :func:`pid_step_overshoot`), soft maximum: every bandwidth's overshoot below the PID's
       (the mean alone let the 50 Hz loop overshoot more than the PID while the others fell);
       left out when ``step_reference`` is None;
-    - ``chatter``: resets per period above ``max_resets`` and unresolved crossings in those runs;
+    - ``chatter``: resets per period above ``max_resets`` and unresolved crossings in those runs,
+      plus ``weights["chatter_depth"]`` times the depth of the extra crossing pairs
+      (:func:`cloc_jax._tune_sim_terms.excess_lobes`: the part with a gradient; 0 by default, as
+      the built-in result was tuned);
     - ``stability``: the base linear loops' poles left of ``-2 pi stability_margin_hz``;
     - ``phase_margin``: ``relu(target - PM_100)^2``, target the PID's DF phase margin at 100 Hz plus
       ``pm_margin_deg``.
@@ -83,7 +86,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         Added to the PID's margin for the default target; default 0.8.
     weights : mapping, optional
         Overrides of :data:`DEFAULT_WEIGHTS` (keys ``tracking, peak, step, step_pid, chatter,
-        stability, phase_margin``).
+        stability, phase_margin``, and ``chatter_depth``, a factor inside the chatter term).
     bandwidths_hz : tuple
         The loops' bandwidths (default 50, 100, 200).
     n_steps : int
@@ -134,7 +137,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
             StepTerm(t_end, weight=w["step_pid"], n_steps=n_steps, method=smooth, reference=dict(step_reference),
                      combine="softmax", temperature=temperature, name="step_pid")]),
         ChatterTerm(both, loops=tuple(keys), weight=w["chatter"], steps_per_period=spp, n_periods=track_periods,
-                    method=smooth, max_resets=max_resets),
+                    method=smooth, max_resets=max_resets, depth=w["chatter_depth"]),
         StabilityTerm(margin=2 * np.pi * float(stability_margin_hz), scale=2 * np.pi, weight=w["stability"]),
         PhaseMarginTerm(float(pm_target_deg), "100", CROSSOVER_RAD_S, weight=w["phase_margin"]),
     ]
