@@ -22,12 +22,16 @@ __all__ = ["TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs"]
 #: that differ from :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`, the seed). Same steps and
 #: learning rate as the built-in result; ``few_resets_seed3`` is the built-in run's objective with
 #: another seed (the run's outcome depends on its start: the four starts of seed 3 end with few
-#: resets and low overshoot, at the price of tracking).
+#: resets and low overshoot, at the price of tracking); ``chatter_depth`` adds the depth of the
+#: extra crossing pairs to the chatter term (:func:`cloc_jax._tune_sim_terms.excess_lobes`), which
+#: gives the count a gradient.
 TRADEOFF_DESIGNS = {
     "few_resets": ("resets per period in steady sine tracking at most 4", {"chatter": 5.0}, 0),
     "tracking": ("||e||/||r|| at 1 Hz and bw/20 below the printed CLOC's", {"tracking": 12.0}, 0),
     "peak": ("simulated sensitivity peak below the PID's at every bandwidth", {"peak": 12.0}, 0),
     "few_resets_seed3": ("at most 4 resets per period with the overshoot below the PID's", {}, 3),
+    "chatter_depth": ("zeta, eta and omega_r each moved >= 5 % (the chatter term with a gradient: the depth of "
+                      "the extra crossing pairs)", {"chatter_depth": 10.0}, 0),
 }
 
 #: Path of the trade-off designs shipped with the package (module docstring).
