@@ -207,7 +207,8 @@ def excess_lobes(rl, reset, max_resets):
     rank = jnp.arange(MAX_LOBES)
     take = (rank < jnp.ceil((n - max_resets) / 2)) & jnp.isfinite(low)
     ratio = jnp.where(take, low, 0.0) / jnp.where(h_max > 0, h_max, 1.0)
-    return jnp.sum(jnp.where(take, jnp.sqrt(jnp.where(take & (ratio > 0), ratio, 1.0)), 0.0))
+    pos = take & (ratio > 0)  # sqrt(0) = 0, without its infinite derivative
+    return jnp.sum(jnp.where(pos, jnp.sqrt(jnp.where(pos, ratio, 1.0)), 0.0))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -80,6 +80,11 @@ def test_excess_lobes_falls_continuously_to_zero_as_a_pair_vanishes_and_its_grad
     fd = (excess_lobes(rl + h * direction, reset, 2) - excess_lobes(rl - h * direction, reset, 2)) / (2 * h)
     assert float(jnp.dot(g, direction)) == pytest.approx(float(fd), rel=1e-5)
     assert float(excess_lobes(rl, reset, 4)) == 0.0  # no more resets than allowed: nothing
+    # a lobe of height 0 (two resets with only zero samples between them) adds 0, not sqrt(1)
+    flat = jnp.asarray([1.0, 1.0, -1.0, 0.0, 0.0, 1.0, -1.0, -1.0])
+    marks = jnp.asarray([False, False, True, True, False, True, True, False])
+    assert float(excess_lobes(flat, marks, 2)) == 0.0
+    assert float(excess_lobes(flat, marks, 0)) == pytest.approx(1.0)  # then the next lowest: 1/1
 
 
 def test_chatter_depth_must_be_non_negative():
