@@ -28,7 +28,7 @@ from cloc_jax._reset_timing import as_regularization, as_timing  # noqa: E402
 def _inline(loops, refs, n, dts):
     """``simulate_batch``'s path before the dispatch: ``_core`` run op by op."""
     lp = sim._stack(list(loops), "loops")
-    rf = sim._stack([cj.sine(float(r.omega) / (2 * np.pi)) for r in refs], "references")
+    rf = sim._stack(list(refs), "references")
     return sim._core(lp, rf, n, dts, loop_batched=True, ref_batched=True, B=len(loops), timing=as_timing("interp"),
                      reg=as_regularization(None), n_bits=None, chunk=None, checkpoint=None, return_states=False,
                      delay=None, delay_capacity=None, divergence_bound=1e6, x0=None, n_active=None, slots=None,

@@ -49,7 +49,7 @@ from ._references import Reference, as_reference
 from ._reset_timing import Regularization, ResetTiming, as_regularization, as_timing
 from ._sim_core import SimArrays, run
 from ._sim_flow import bits_for
-from ._sim_system import build, delay_setup, flow_bits, layout, samples
+from ._sim_system import _norm, build, delay_setup, flow_bits, layout, samples
 from ._validate import check_positive, check_scalar, is_concrete, outside_traces, require_x64
 
 __all__ = [
@@ -167,10 +167,11 @@ def _stack(items, what):
 
 
 def _batch_norm(loops, refs, *, loop_batched, ref_batched, delayed):
-    """The largest ``||M||_1`` over the members (the balanced augmented matrices of :func:`build`)."""
-    sys = jax.vmap(lambda lp, rf: build(lp, rf, delayed), in_axes=(0 if loop_batched else None,
-                                                                   0 if ref_batched else None))(loops, refs)
-    return jnp.max(jnp.sum(jnp.abs(sys.M), axis=-2))
+    """The largest ``||M||_1`` over the members (:func:`cloc_jax._sim_system._norm` of each)."""
+    if not (loop_batched or ref_batched):
+        return _norm(loops, refs, delayed)
+    return jnp.max(jax.vmap(lambda lp, rf: _norm(lp, rf, delayed),
+                            in_axes=(0 if loop_batched else None, 0 if ref_batched else None))(loops, refs))
 
 
 _batch_norm_jit = jax.jit(_batch_norm, static_argnames=("loop_batched", "ref_batched", "delayed"))
@@ -498,9 +499,7 @@ def _batch_concrete(lp, rf, n_steps, dt, loop_b, ref_b, B, timing, reg, n_bits, 
     dt = np.asarray(dt, np.float64)
     dset = delay_setup(loop0, dt, delay, delay_capacity)
     delayed = dset is not None
-    one = not (loop_b or ref_b)  # vmap needs a member axis somewhere
-    norm = float(_batch_norm_jit(jax.tree_util.tree_map(lambda a: np.asarray(a)[None], lp) if one else lp, rf,
-                                 loop_batched=loop_b or one, ref_batched=ref_b, delayed=delayed))
+    norm = float(_batch_norm_jit(lp, rf, loop_batched=loop_b, ref_batched=ref_b, delayed=delayed))
     n_bits = _bits_of_norm(norm, dt, n_bits)
     if x0 is not None:
         x0 = np.asarray(x0, np.float64)
@@ -508,8 +507,7 @@ def _batch_concrete(lp, rf, n_steps, dt, loop_b, ref_b, B, timing, reg, n_bits, 
         n_active = np.asarray(n_active)
     return _batch_jit(lp, rf, jnp.asarray(dt), timing, reg, jnp.asarray(float(divergence_bound)), x0, n_active,
                       n_steps=n_steps, loop_batched=loop_b, ref_batched=ref_b, B=B, n_bits=int(n_bits), chunk=chunk,
-                      checkpoint=bool(n_steps > _CHECKPOINT_ABOVE) if checkpoint is None else bool(checkpoint),
-                      return_states=bool(return_states), delay=0.0 if dset is None else dset[0],
+                      checkpoint=checkpoint, return_states=bool(return_states), delay=0.0 if dset is None else dset[0],
                       delay_capacity=None if dset is None else dset[1], slots=slots, block=block)
 
 
