@@ -24,7 +24,9 @@ __all__ = ["TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs"]
 #: another seed (the run's outcome depends on its start: the four starts of seed 3 end with few
 #: resets and low overshoot, at the price of tracking); ``chatter_depth`` adds the depth of the
 #: extra crossing pairs to the chatter term (:func:`cloc_jax._tune_sim_terms.excess_lobes`), which
-#: gives the count a gradient.
+#: gives the count a gradient; ``depth_tracking`` is that run with the tracking term weighted up too
+#: (eta moved with the tracking below the PID's), ``depth_tracking_os`` the same with the step
+#: term against the PID's overshoot weighted up as well.
 TRADEOFF_DESIGNS = {
     "few_resets": ("resets per period in steady sine tracking at most 4", {"chatter": 5.0}, 0),
     "tracking": ("||e||/||r|| at 1 Hz and bw/20 below the printed CLOC's", {"tracking": 12.0}, 0),
@@ -32,6 +34,11 @@ TRADEOFF_DESIGNS = {
     "few_resets_seed3": ("at most 4 resets per period with the overshoot below the PID's", {}, 3),
     "chatter_depth": ("zeta, eta and omega_r each moved >= 5 % (the chatter term with a gradient: the depth of "
                       "the extra crossing pairs)", {"chatter_depth": 10.0}, 0),
+    "depth_tracking": ("zeta, eta and omega_r each moved >= 5 % with the tracking below the PID's (the chatter "
+                       "depth with the tracking term weighted up)", {"chatter_depth": 10.0, "tracking": 8.0}, 0),
+    "depth_tracking_os": ("||e||/||r|| at 1 Hz and bw/20 and the overshoot below the PID's with fewer resets than "
+                          "the built-in run (the chatter depth with the tracking and PID-overshoot terms "
+                          "weighted up)", {"chatter_depth": 10.0, "tracking": 8.0, "step_pid": 6.0}, 0),
 }
 
 #: Path of the trade-off designs shipped with the package (module docstring).
