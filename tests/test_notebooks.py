@@ -14,11 +14,9 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").g
 
 @pytest.fixture(scope="module")
 def jax_cache(tmp_path_factory):
-    """One persistent XLA compilation cache for the kernels: a program that two notebooks (or a
-    notebook and another test file) compile is compiled once (compilation dominates here). The
-    suite's own (tests/conftest.py) when the run has one."""
-    path = os.environ.get("CLOC_JAX_TEST_XLA_CACHE", "off")
-    return path if path.strip().lower() != "off" else str(tmp_path_factory.mktemp("jax_cache"))
+    """One persistent XLA compilation cache for the three kernels: a program that two notebooks
+    compile (the paper's loops, the simulator) is compiled once (compilation dominates here)."""
+    return str(tmp_path_factory.mktemp("jax_cache"))
 
 
 def test_the_four_notebooks_exist():
@@ -39,7 +37,7 @@ def test_notebook_executes(path, monkeypatch, tmp_path, jax_cache):
     monkeypatch.setenv("CLOC_JAX_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax_cache)
-    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
     nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     client.execute()  # raises CellExecutionError with the failing cell's traceback
