@@ -14,12 +14,16 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 
-# Every compiled XLA CPU program maps its code into memory; a process may hold at most
+# Every compiled XLA CPU program maps its code into memory (~650 mappings for the simulator's
+# forward program, ~1,600 for its gradient: a few per kernel); a process may hold at most
 # vm.max_map_count (65,530 here) mappings, and the suite compiles thousands of programs (the
 # property suite alone adds ~20,000 mappings). Past the limit the next compilation crashes
-# (segfault or abort inside backend_compile_and_load, seen twice in full runs). So when the
-# mappings pass a third of the limit, drop JAX's caches: their executables are freed and
-# unmapped, and later tests recompile what they need.
+# (segfault or abort inside backend_compile_and_load, seen twice in full runs). So JAX's caches
+# are dropped (their executables freed and unmapped) between test files once the mappings pass a
+# quarter of the limit: a file's tests share their programs (module fixtures, one worker per
+# file), other files rarely do. Inside a file only past half the limit, a margin of ~32,000
+# mappings for one test: a drop there makes the file's later tests compile again (it cost the
+# annealed-run file 42 s in a full run when the drop came after its first tuning run).
 def _map_count() -> int:
     try:
         with open("/proc/self/maps") as f:
@@ -36,11 +40,13 @@ def _map_limit() -> int:
         return 65530
 
 
-_MAP_THRESHOLD = _map_limit() // 3
+_MAP_LIMIT = _map_limit()
 
 
 def pytest_runtest_teardown(item, nextitem):
-    if _map_count() > _MAP_THRESHOLD:
+    last_of_file = nextitem is None or nextitem.path != item.path
+    count = _map_count()
+    if count > _MAP_LIMIT // 2 or (last_of_file and count > _MAP_LIMIT // 4):
         import gc
 
         jax.clear_caches()
