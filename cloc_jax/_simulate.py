@@ -141,6 +141,14 @@ def _bits(sys_M, dt, n_bits):
     return _DEFAULT_BITS if n_bits is None else int(n_bits)
 
 
+def _table_bits(k: int) -> int:
+    """The flow table's static size for a run that needs (or was capped at) ``k`` binary sub-steps:
+    ``k`` rounded up to a multiple of 8, so that runs at other ``dt`` or of other loops share one
+    compiled program (a run uses the digits it needs, ``kd <= k``, whatever the table's size: the
+    entries above are unused; a larger table costs a few squarings once per run)."""
+    return 8 * max(1, -(-int(k) // 8))
+
+
 def _bits_of_norm(norm: float, dt, n_bits):
     """:func:`_bits` from the largest ``||M||_1`` of the members and a concrete ``dt``."""
     dt_max = float(np.max(np.asarray(dt)))
@@ -500,7 +508,7 @@ def _batch_concrete(lp, rf, n_steps, dt, loop_b, ref_b, B, timing, reg, n_bits, 
     dset = delay_setup(loop0, dt, delay, delay_capacity)
     delayed = dset is not None
     norm = float(_batch_norm_jit(lp, rf, loop_batched=loop_b, ref_batched=ref_b, delayed=delayed))
-    n_bits = _bits_of_norm(norm, dt, n_bits)
+    n_bits = _table_bits(_bits_of_norm(norm, dt, n_bits))
     if x0 is not None:
         x0 = np.asarray(x0, np.float64)
     if n_active is not None:
@@ -748,7 +756,8 @@ def simulate(loop: Loop, reference, t_end, dt, *, method="interp", temperature=N
     n_bits : int or None, optional
         Cap (>= 0, at least :func:`flow_bits`) on the binary sub-steps of the flow inside a step (as for
         :func:`simulate_arrays`). None (default): :func:`flow_bits` of ``loop``,
-        ``reference`` and ``dt``.
+        ``reference`` and ``dt``. The compiled flow table holds this count rounded up to a
+        multiple of 8 (unused entries), so that runs at other ``dt`` share one program.
 
     Returns
     -------
@@ -817,7 +826,7 @@ def simulate(loop: Loop, reference, t_end, dt, *, method="interp", temperature=N
     _check_memory(n_run, loop, return_states, t_end, dt)
     _warn_coarse(reference, float(dt))
     res = _simulate_jit(loop, reference, jnp.asarray(float(dt)), timing, reg, float(divergence_bound), n,
-                        n_steps=n_run, K=int(n_bits), delay=delay, cap=cap, return_states=return_states)
+                        n_steps=n_run, K=_table_bits(n_bits), delay=delay, cap=cap, return_states=return_states)
     res = jax.tree_util.tree_map(np.asarray, res)
     div = int(res.diverged_step)
     n_keep = n + 1 if div < 0 else min(div, n + 1)

@@ -127,6 +127,27 @@ def test_simulate_shares_its_program_across_loops_of_one_structure(cloc):
     assert any("simulate" in n for n in names), names
 
 
+def test_simulate_shares_its_program_across_the_flow_bits_a_dt_needs(cloc):
+    """The flow table's static size is rounded up to a multiple of 8 binary sub-steps: the paper's
+    CLOC at dt = 10 us (16 sub-steps) and 2.5 us (14) runs one program, and the finer run gives
+    what a table of exactly the 14 it needs gives (the traced path, n_bits = 14)."""
+    dts = (1e-5, 2.5e-6)
+    need = [cj.flow_bits(cloc, cj.step(), dt) for dt in dts]
+    assert need == [16, 14]
+    cj.simulate(cloc, cj.step(), 1000 * dts[0], dts[0])
+    with backend_compiles() as names:
+        r = cj.simulate(cloc, cj.step(), 1000 * dts[1], dts[1])
+    assert not [n for n in names if "simulate" in n], names
+    exact = _single(cloc, cj.step(), 1000, dts[1], n_bits=need[1])
+    assert r.t.size == 1001 and r.n_resets >= 1
+    np.testing.assert_allclose(r.y, np.asarray(exact.y), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(r.u, np.asarray(exact.u), rtol=0, atol=1e-13 * np.max(np.abs(r.u)))
+    fired = np.asarray(exact.reset)
+    steps = np.nonzero(fired)[0]
+    np.testing.assert_allclose(r.reset_times, (steps + np.asarray(exact.reset_frac)[fired]) * dts[1], rtol=0,
+                               atol=1e-9 * dts[1])
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
