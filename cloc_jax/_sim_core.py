@@ -706,10 +706,10 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
     # the four exponentials as one batched expm (4B matrices): one program for the Pade solve and
     # the squarings instead of four (the simulator's programs compile ~30 % fewer kernels; the
     # values are those of four calls, bit for bit). Phi: the step map; base: the flow table's
-    # E_kd; Ed: the refinement stencil's spacing (_stencil); Eq: the quarter-step samples of rl.
-    steps = jnp.concatenate([dt, sub, _SLOPE_DELTA * dt, jax.lax.stop_gradient(0.25 * dt)])[:, None, None]
-    Ms = jnp.concatenate([sys.M, sys.M, sys.M, jax.lax.stop_gradient(sys.M)])
-    Phi, base, Ed, Eq = jnp.split(expm(Ms * steps), 4)
+    # E_kd; Ed: the refinement stencil's spacing (_stencil); Eq: the quarter-step samples of rl (no
+    # derivative).
+    steps = jnp.concatenate([dt, sub, _SLOPE_DELTA * dt, 0.25 * dt])[:, None, None]
+    Phi, base, Ed, Eq = jnp.split(expm(jnp.concatenate([sys.M] * 4) * steps), 4)
     Eq = jax.lax.stop_gradient(Eq)
     packed = jnp.concatenate([base, sys.M, sys.J, Ed, jnp.stack([sys.crl, sys.crlM, sys.crlMM], axis=1)], axis=1)
     table = jax.vmap(lambda b, k: flow_table(b, k, K))(jax.lax.stop_gradient(base), kd)
