@@ -147,7 +147,9 @@ def orbit_resets(matrices, omega: float, amplitude: float, reset_times):
 
 def _setup(matrices, omega, reset_times):
     """Balanced flow data of one frequency: ``(M, R, c_aug, d, taus, deltas)`` and the flow
-    times whose exponentials :func:`_orbit` needs (the segments, then per reset the secant's two)."""
+    times whose exponentials :func:`_orbit_group` needs: per reset the secant's two, the segment
+    up to ``delta`` before it and ``delta`` (their product is the segment's flow), then the last
+    segment (the last reset to ``T``)."""
     A, B, J, c_rl, d_rl = matrices
     n = A.shape[0]
     T = 2 * np.pi / omega
@@ -165,65 +167,98 @@ def _setup(matrices, omega, reset_times):
     M, R, c_aug = M * d[None, :] / d[:, None], R * d[None, :] / d[:, None], c_aug * d
     hs = np.diff(np.concatenate([[0.0], taus, [T]]))
     deltas = np.minimum(_SECANT * T, 0.25 * hs[:-1])
-    times = np.concatenate([hs, hs[:-1] - deltas, deltas])
+    times = np.concatenate([hs[:-1] - deltas, deltas, hs[-1:]])
     return (M, R, c_aug, d, taus, deltas), times
 
 
 def _orbits(matrices, omegas, amplitude, reset_times):
-    """``(multiplier, rl values, rates)`` of the orbit through each frequency's ``reset_times``."""
+    """``(multiplier, rl values, rates)`` of the orbit through each frequency's ``reset_times``:
+    the exponentials of all frequencies as one stack, the orbits of the frequencies with the same
+    number of resets as one vectorized pass (:func:`_orbit_group`)."""
     setups = [_setup(matrices, float(w), rt) for w, rt in zip(omegas, reset_times)]
     with np.errstate(all="ignore"):
         stack = [su[0][0][None] * su[1][:, None, None] for su in setups]
         flows = _expm(np.concatenate(stack)) if stack else None
-    out, i = [], 0
-    for data, times in setups:
-        out.append(_orbit(matrices[0].shape[0], data, flows[i:i + times.size], amplitude))
-        i += times.size
+    starts = np.cumsum([0] + [su[1].size for su in setups])
+    groups = {}
+    for i, (data, _) in enumerate(setups):
+        groups.setdefault(data[4].size, []).append(i)
+    out = [None] * len(setups)
+    n = matrices[0].shape[0]
+    for m, idx in groups.items():
+        datas = [setups[i][0] for i in idx]
+        exps = np.stack([flows[starts[i]:starts[i + 1]] for i in idx])
+        for i, res in zip(idx, _orbit_group(n, m, datas, exps, amplitude)):
+            out[i] = res
     return out
 
 
-def _orbit(n, data, exps, amplitude):
-    """``(multiplier, rl values, rates)`` of one orbit from its :func:`_setup` data and the
-    exponentials of its flow times."""
-    M, R, c_aug, d, taus, deltas = data
-    m = taus.size
-    flows, E_bs, E_fs = exps[:m + 1], exps[m + 1:2 * m + 1], exps[2 * m + 1:]
-    Ab, Jb, cb = M[:n, :n], R[:n, :n], c_aug[:n]
+def _orbit_group(n, m, datas, exps, amplitude):
+    """``(multiplier, rl values, rates)`` of G orbits with ``m`` resets each, from their
+    :func:`_setup` data and the exponentials of their flow times (``exps``: (G, 2 m + 1, n + 2,
+    n + 2)), vectorized over the G orbits; an orbit that fails (not unique, a graze, two resets
+    at one instant, overflow) gets ``inf`` and the rl values and rates up to the failure."""
+    M, R, c_aug, d = (np.stack([da[j] for da in datas]) for j in range(4))
+    deltas = np.stack([da[5] for da in datas]).reshape(len(datas), m)
+    E_bs, E_fs, last = exps[:, :m], exps[:, m:2 * m], exps[:, 2 * m]
+    # the segments' flows exp(M h_k) = exp(M delta_k) exp(M (h_k - delta_k)), then the last segment
+    flows = [E_fs[:, k] @ E_bs[:, k] for k in range(m)] + [last]
+    G_n = len(datas)
+    Ab, Jb, cb = M[:, :n, :n], R[:, :n, :n], c_aug[:, :n]
     eps = np.finfo(np.float64).eps
-    rls, rates = [], []
     inf = float("inf")
+    alive = np.ones(G_n, bool)
+    kept = np.full(G_n, m)  # rl values and rates kept for each orbit (those before its failure)
+    rls, rates = np.zeros((G_n, m)), np.zeros((G_n, m))
+
+    def mv(A, v):
+        return (A @ v[..., None])[..., 0]
+
     with np.errstate(all="ignore"):
         P = flows[0]
         for E in flows[1:]:
             P = E @ R @ P
-        g0 = np.array([0.0, amplitude]) / d[n:]  # a [sin 0, cos 0]
-        G = np.eye(n) - P[:n, :n]
-        if not np.all(np.isfinite(P)) or np.linalg.cond(G) > 1e14:
-            return inf, rls, rates
-        x0 = np.linalg.solve(G, P[:n, n:] @ g0)
-        z = np.concatenate([x0, g0])
-        phi = flows[0][:n, :n]
+        g0 = np.stack([np.zeros(G_n), np.full(G_n, float(amplitude))], axis=1) / d[:, n:]  # a [sin 0, cos 0]
+        G = np.eye(n) - P[:, :n, :n]
+        finite = np.all(np.isfinite(P), axis=(1, 2))
+        cond = np.full(G_n, inf)
+        if np.any(finite):
+            cond[finite] = np.linalg.cond(G[finite])
+        alive &= finite & (cond <= 1e14)
+        kept[~alive] = 0
+        G_safe = np.where(alive[:, None, None], G, np.eye(n))
+        x0 = np.linalg.solve(G_safe, mv(P[:, :n, n:], g0)[..., None])[..., 0]
+        z = np.concatenate([x0, g0], axis=1)
+        phi = flows[0][:, :n, :n]
         for k in range(m):
-            start = z if k == 0 else R @ z  # just after the previous reset (or at t = 0)
-            z = flows[k] @ start
-            x_minus = z[:n]
-            x_plus = Jb @ x_minus
-            u = M[:n, n] * z[n]
-            f_minus, f_plus = Ab @ x_minus + u, Ab @ x_plus + u
+            start = z if k == 0 else mv(R, z)  # just after the previous reset (or at t = 0)
+            z = mv(flows[k], start)
+            x_minus = z[:, :n]
+            x_plus = mv(Jb, x_minus)
+            u = M[:, :n, n] * z[:, n:n + 1]
+            f_minus, f_plus = mv(Ab, x_minus) + u, mv(Ab, x_plus) + u
             # d/dt of rl = c x + d r just before the reset: central secant on the pre-reset flow
-            delta = deltas[k]
-            if not delta > 0:
-                return inf, rls, rates  # two resets at one instant
-            E_b, E_f = E_bs[k], E_fs[k]
-            z_b, z_f = E_b @ start, E_f @ z
-            rate = (c_aug @ z_f - c_aug @ z_b) / (2 * delta)
-            rls.append(float(c_aug @ z))
-            rates.append(float(rate))
-            noise = eps * (np.abs(c_aug) @ (np.abs(E_f) @ np.abs(z)) + np.abs(c_aug) @ (np.abs(E_b) @ np.abs(start)))
-            if not abs(rate) > _RATE_NOISE * noise / (2 * delta):
-                return inf, rls, rates  # grazing: the reset instant does not depend smoothly on the state
-            S = Jb + np.outer(f_plus - Jb @ f_minus, cb) / rate
-            phi = flows[k + 1][:n, :n] @ S @ phi
-        if not np.all(np.isfinite(phi)):
-            return inf, rls, rates
-        return (float(np.max(np.abs(np.linalg.eigvals(phi)))) if n else 0.0), rls, rates
+            delta = deltas[:, k]
+            two = alive & ~(delta > 0)  # two resets at one instant
+            kept[two] = k
+            alive &= ~two
+            E_b, E_f = E_bs[:, k], E_fs[:, k]
+            z_b, z_f = mv(E_b, start), mv(E_f, z)
+            rate = (np.sum(c_aug * z_f, axis=1) - np.sum(c_aug * z_b, axis=1)) / (2 * delta)
+            rls[:, k] = np.sum(c_aug * z, axis=1)
+            rates[:, k] = rate
+            noise = eps * (np.sum(np.abs(c_aug) * mv(np.abs(E_f), np.abs(z)), axis=1)
+                           + np.sum(np.abs(c_aug) * mv(np.abs(E_b), np.abs(start)), axis=1))
+            graze = alive & ~(np.abs(rate) > _RATE_NOISE * noise / (2 * delta))
+            kept[graze] = k + 1  # grazing: the reset instant does not depend smoothly on the state
+            alive &= ~graze
+            S = Jb + (f_plus - mv(Jb, f_minus))[:, :, None] * cb[:, None, :] / rate[:, None, None]
+            phi = flows[k + 1][:, :n, :n] @ S @ phi
+        alive &= np.all(np.isfinite(phi), axis=(1, 2))
+        mult = np.full(G_n, inf)
+        if n == 0:
+            mult[alive] = 0.0
+        elif np.any(alive):
+            mult[alive] = np.max(np.abs(np.linalg.eigvals(phi[alive])), axis=1)
+    return [(float(mult[g]), [float(v) for v in rls[g, :kept[g]]], [float(v) for v in rates[g, :kept[g]]])
+            for g in range(G_n)]
