@@ -13,7 +13,11 @@ Two problems of ``jax.scipy.linalg.expm`` (jax 0.10) are avoided here:
 
 So we use the scaling-and-squaring algorithm of Higham (2005) with the degree-13 Pade
 approximant alone: ``s = max(0, ceil(log2(||A||_1 / theta_13)))``, ``r_13(A / 2^s)``, then
-``s`` squarings; squarings past ``s`` are skipped by ``lax.cond`` (masked under ``vmap``).
+``s`` squarings; squarings past ``s`` are skipped by ``lax.cond`` (masked under ``vmap``). A
+stack of matrices (``(..., n, n)``) is one computation: each matrix squared its own ``s`` times
+(a select), the loop's iterations past the stack's largest ``s`` skipped by a ``lax.cond`` on that
+unbatched count (under ``vmap`` every iteration ran for every matrix: 64 products each, while a
+simulator's stack needs ~5-25; the same products, bit for bit).
 (The lower Pade degrees of Higham's algorithm only save flops for small norms; dropping them
 halves the compile time, which dominates in this library.)
 """
@@ -38,11 +42,12 @@ def _dot(x, y):
 
 
 def _expm2(a):
-    norm = jnp.max(jnp.sum(jnp.abs(a), axis=-2))
+    """``exp`` of ``a`` (n, n), or of each matrix of a stack (S, n, n) with its own scaling."""
+    norm = jnp.max(jnp.sum(jnp.abs(a), axis=-2), axis=-1)
     s = jnp.maximum(0.0, jnp.ceil(jnp.log2(norm / _THETA13)))
     ok = s <= MAX_SQUARINGS
     s = jnp.where(ok, s, 0.0)
-    x = a / (2.0 ** s).astype(a.dtype)
+    x = a / (2.0 ** s).astype(a.dtype)[..., None, None]
     b = _B
     eye = jnp.eye(a.shape[-1], dtype=a.dtype)
     x2 = _dot(x, x)
@@ -51,12 +56,14 @@ def _expm2(a):
     u = _dot(x, _dot(x6, b[13] * x6 + b[11] * x4 + b[9] * x2) + b[7] * x6 + b[5] * x4 + b[3] * x2 + b[1] * eye)
     v = _dot(x6, b[12] * x6 + b[10] * x4 + b[8] * x2) + b[6] * x6 + b[4] * x4 + b[2] * x2 + b[0] * eye
     r = _solve(v - u, v + u)  # plain jnp, not LAPACK: batched LAPACK can deadlock XLA:CPU (cloc_jax._linalg)
+    s_max = jnp.max(s)
+    mask = s[..., None, None]
 
     def square(i, r):
-        return lax.cond(i < s, lambda y: _dot(y, y), lambda y: y, r)
+        return lax.cond(i < s_max, lambda y: jnp.where(i < mask, _dot(y, y), y), lambda y: y, r)
 
     r = lax.fori_loop(0, MAX_SQUARINGS, square, r)
-    return jnp.where(ok, r, jnp.nan)
+    return jnp.where(ok[..., None, None], r, jnp.nan)
 
 
 def expm(a):
@@ -85,6 +92,6 @@ def expm(a):
         a = a.astype(jnp.result_type(float))
     if a.ndim < 2 or a.shape[-1] != a.shape[-2]:
         raise ValueError(f"expm needs a (batched) square matrix, got shape {a.shape}")
-    if a.ndim > 2:
-        return jnp.vectorize(_expm2, signature="(n,n)->(n,n)")(a)
+    if a.ndim > 3:
+        return _expm2(a.reshape((-1,) + a.shape[-2:])).reshape(a.shape)
     return _expm2(a)
