@@ -152,7 +152,7 @@ def _stencil(one, table, M, dt, kd, Ed, lo, w):
     return w0, w1, Ed @ w1
 
 
-def _refine(z, bracket, packed, kd, dt, table):
+def _refine(z, bracket, packed, kd, dt, table, member=None):
     """The crossing instant (fraction of the step) on the exact flow, values only.
 
     ``bracket = (a, b, x, L)``: the sign change from side ``L`` lies in ``[a, b]`` (exact samples of
@@ -162,8 +162,12 @@ def _refine(z, bracket, packed, kd, dt, table):
     step on the local quadratic of those values at ``x`` (well conditioned differences, unlike
     ``c_rl M z``), or bisects when that leaves the bracket. Slow or near-grazing crossings
     (``rl'`` ~ 1e-5 per step on the paper's CLOC) converge too, so the final step of
-    :func:`_reset_tail` linearizes at the root."""
+    :func:`_reset_tail` linearizes at the root. ``member``: ``table`` is the batch's (read in place)."""
     _, M, _, Ed, crl, _, _ = _unpack(packed)
+
+    def one(t, M, dt, kd, b, w):
+        return flow_value(t, M, dt, kd, b, w, member)
+
     d = _SLOPE_DELTA
     a0, b0, x0, L = bracket
 
@@ -172,7 +176,7 @@ def _refine(z, bracket, packed, kd, dt, table):
         # the stencil x - d, x, x + d (x, x + d, x + 2d at the step's start, x - 2d, x - d, x at its end)
         j = jnp.where(x < d, 0, jnp.where(x > 1.0 - d, 2, 1))
         start = x - d * j
-        s0, s1, s2 = (crl @ w for w in _stencil(flow_value, table, M, dt, kd, Ed, start, z))
+        s0, s1, s2 = (crl @ w for w in _stencil(one, table, M, dt, kd, Ed, start, z))
         for pt, sv in ((start, s0), (start + d, s1), (start + 2 * d, s2)):
             start_side = L * sv > 0
             inside = (pt > a) & (pt < b)
@@ -189,18 +193,23 @@ def _refine(z, bracket, packed, kd, dt, table):
     return beta1
 
 
-def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, *, kind: str, fast: bool):
+def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, *, kind: str, fast: bool,
+                member=None):
     """The reset from the refined instant ``beta1``: the final step to the root, the jump, the rest
     of the step. Returns ``(z_out, beta_star, jump_ratio, fired, weight)`` (``weight`` the blend
     applied: 1 for a hard reset, ``lam`` when smoothed, 0 when not fired); a crossing within
     ``dwell`` of the previous reset (``since`` s before the step) does not fire (``z_out = z_end``).
     ``fast``: flows by :func:`cloc_jax._sim_flow.flow_value` (values only), else by the
-    differentiable :func:`cloc_jax._sim_flow.flow`."""
+    differentiable :func:`cloc_jax._sim_flow.flow`; ``member`` as in :func:`_refine` (fast only)."""
     base, M, J, Ed, crl, crlM, crlMM = _unpack(packed)
     JmI = J - jnp.eye(J.shape[0])
     sg = jax.lax.stop_gradient
     zs, dts, tab_s, M_s = sg(z), sg(dt), sg(table), sg(M)
-    one = flow_value if fast else flow
+    if fast:
+        def one(t, M, dt, kd, b, w):
+            return flow_value(t, M, dt, kd, b, w, member)
+    else:
+        one = flow
     d = _SLOPE_DELTA
     # The final step is differentiable: at the root it carries -ds/s'. s' = c_rl M w is a dot
     # product with cancellation (condition ~4e11 on the paper's CLOC: its rounding differs between
@@ -262,25 +271,26 @@ def _reset_fn(K: int, kind: str, linearize_on: str = "rebuilt"):
     ``linearize_on="precomputed"`` (with no saved instant) is the earlier design, kept as the
     same-process peer of ``python -m benchmarks.tune_step_cost --peer``."""
 
-    def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table):
-        beta1 = _refine(z, bracket, packed, kd, dt, table)
-        return _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, kind=kind, fast=True)
+    def value(z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table, member):
+        beta1 = _refine(z, bracket, packed, kd, dt, table, member)
+        return _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta1, kind=kind, fast=True,
+                           member=member)
 
     reset = jax.custom_jvp(value)
 
     @reset.defjvp
     def _jvp(primals, tangents):
-        z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table = primals
+        z, z_end, bracket, since, packed, kd, dt, temperature, dwell, table, member = primals
         sg = jax.lax.stop_gradient
         out = value(*primals)
         # saved by name (_RESET_POLICY): the rematerialized tangent needs the instant, not the table
-        beta1 = checkpoint_name(sg(_refine(z, bracket, packed, kd, dt, table)), _BETA1)
+        beta1 = checkpoint_name(sg(_refine(z, bracket, packed, kd, dt, table, member)), _BETA1)
 
         def tail(z, z_end, since, packed, dt, temperature, dwell):
             # the table rebuilt from E_kd (values and derivative), not the precomputed one
             tab = flow_table(packed[:packed.shape[1]], kd, K)
             if linearize_on == "precomputed":
-                tab = table + (tab - sg(tab))  # the precomputed values, the rebuilt table's derivative
+                tab = table[member] + (tab - sg(tab))  # the precomputed values, the rebuilt table's derivative
             return _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, tab, beta1, kind=kind, fast=False)
 
         t = (tangents[0], tangents[1], tangents[3], tangents[4], tangents[6], tangents[7], tangents[8])
@@ -294,7 +304,8 @@ def _reset_fn(K: int, kind: str, linearize_on: str = "rebuilt"):
 class _Consts(NamedTuple):
     Phi: jax.Array  # (B, N, N)
     quarter_rows: jax.Array  # (B, 3, N) c_rl exp(M dt k/4), k = 1, 2, 3: exact interior samples of rl
-    table: jax.Array  # (B, K + 1, N, N) flow tables, no derivative (see _reset_fn)
+    table: jax.Array  # (B_all, K + 1, N, N) flow tables, no derivative (see _reset_fn), read in place
+    member: jax.Array  # (B,) int: each member's row of ``table`` (a group of members indexes the batch's)
     packed: jax.Array  # (B, 4N + 3, N): E_kd, M, J, E_d, c_rl, c_rl M, c_rl M^2 (_unpack)
     kd: jax.Array  # (B,)
     dt: jax.Array  # (B,)
@@ -318,7 +329,10 @@ def _reset_pass(fire, z, z_end, bracket, since, dwell, c: _Consts, *, K, kind, s
     # unbatched under a named vmap: the decisions are taken once for all its members
     n_all = jax.lax.psum(n_fire, axis_name) if axis_name is not None else n_fire
     count = jax.lax.pmax(n_fire, axis_name) if axis_name is not None else n_fire
-    one = jax.checkpoint(jax.vmap(_reset_fn(K, kind)), policy=_RESET_POLICY)
+    # the table unbatched: each member reads its entries in place (a gather of the member's whole
+    # table per reset copied (K + 1) N^2 numbers)
+    one = jax.checkpoint(jax.vmap(_reset_fn(K, kind), in_axes=(0,) * 9 + (None, 0)), policy=_RESET_POLICY)
+    one1 = jax.checkpoint(_reset_fn(K, kind), policy=_RESET_POLICY)
     ops = (z, z_end, bracket, since, c.packed, c.kd, c.dt, c.temperature, dwell)
     m = n_blocks * size
     order = jnp.nonzero(fire, size=m, fill_value=B)[0]  # the firing members first
@@ -335,8 +349,12 @@ def _reset_pass(fire, z, z_end, bracket, since, dwell, c: _Consts, *, K, kind, s
             def run(res):
                 sl = lambda a: jax.lax.dynamic_slice_in_dim(a, j * size, size)  # noqa: E731
                 idx = sl(order)
-                tab = c.table[jnp.where(idx < B, idx, 0)]  # no derivative: its gather transposes to nothing
-                out = one(*jax.tree_util.tree_map(sl, g), tab)
+                mem = c.member[jnp.where(idx < B, idx, 0)]
+                if size == 1:  # one member: its table entries by dynamic slices (a size-1 vmap gathers)
+                    out = one1(*jax.tree_util.tree_map(lambda a: sl(a)[0], g), c.table, mem[0])
+                    out = jax.tree_util.tree_map(lambda a: a[None], out)
+                else:
+                    out = one(*jax.tree_util.tree_map(sl, g), c.table, mem)
                 return tuple(jax.lax.dynamic_update_slice_in_dim(r, o, j * size, 0) for r, o in zip(res, out))
 
             return jax.lax.cond(j * size < count, run, lambda r: r, res)
@@ -346,7 +364,7 @@ def _reset_pass(fire, z, z_end, bracket, since, dwell, c: _Consts, *, K, kind, s
         return tuple(a.at[put].set(r, mode="drop") for a, r in zip(acc, res))
 
     def whole(acc):
-        out = one(*ops, c.table)
+        out = one(*ops, c.table, c.member)
         return tuple(jnp.where(fire.reshape((B,) + (1,) * (o.ndim - 1)), o, a) for a, o in zip(acc, out))
 
     if n_blocks * size >= B:
@@ -600,7 +618,10 @@ def _make_block_step(sys: System, lay: Layout, c: _Consts, bc: _BlockConsts, reg
                 valid = idx < B
                 gi = jnp.where(valid, idx, 0)
                 take = lambda a: a[gi]  # noqa: E731
-                sub_sys, sub_c, sub_reg = (jax.tree_util.tree_map(take, t) for t in (sys, c, reg))
+                sub_sys, sub_reg = (jax.tree_util.tree_map(take, t) for t in (sys, reg))
+                # the flow table stays the batch's (read in place through the members' rows): a
+                # group's gather of its members' tables copied 4 (K + 1) N^2 numbers a crossing block
+                sub_c = _Consts(*(f if name == "table" else take(f) for name, f in zip(_Consts._fields, c)))
                 na = jnp.where(valid, n_active[gi], 0)  # padding rows stay inactive: no reset pass for them
                 step = _make_step(sub_sys, lay, sub_c, sub_reg, bound[gi], na, False, None, K=K, kind=kind,
                                   slots=slots, axis_name=axis_name)
@@ -715,7 +736,7 @@ def run(sys: System, lay: Layout, dt, timing, reg, bound, x0, n_active, samples,
     table = jax.vmap(lambda b, k: flow_table(b, k, K))(jax.lax.stop_gradient(base), kd)
     Eh = Eq @ Eq
     quarter_rows = jax.lax.stop_gradient(jnp.stack([_vm(sys.crl, Eq), _vm(sys.crl, Eh), _vm(sys.crl, Eh @ Eq)], 1))
-    consts = _Consts(Phi, quarter_rows, table, packed, kd, dt, temperature)
+    consts = _Consts(Phi, quarter_rows, table, jnp.arange(B), packed, kd, dt, temperature)
 
     z0 = sys.z0
     if x0 is not None:

@@ -109,10 +109,12 @@ def flow(table, M, dt, kd, beta, w):
     return v
 
 
-def flow_value(table, M, dt, kd, beta, w):
+def flow_value(table, M, dt, kd, beta, w, m=None):
     """The value of :func:`flow` (not differentiable: a ``while_loop``), applying only the table
     entries of the set binary digits of ``beta`` (the ``E_i`` commute: they are powers of one
-    matrix), about ``kd / 2 + 7`` matrix-vector products instead of ``K + 8``."""
+    matrix), about ``kd / 2 + 7`` matrix-vector products instead of ``K + 8``. ``m``: the member,
+    when ``table`` holds a batch's tables ``(B, K + 1, N, N)``: each product reads its entry
+    ``table[m, i]`` in place (the member's table is never copied)."""
     b = jnp.clip(beta, 0.0, 1.0)
     scale = jnp.exp2(kd.astype(jnp.float64))
     q = jnp.floor(b * scale)
@@ -123,7 +125,7 @@ def flow_value(table, M, dt, kd, beta, w):
         v, q = state
         low = q & -q  # lowest set bit 2^j: the factor exp(M dt 2^(j - kd)) = E_(kd - j)
         j = 63 - jax.lax.clz(low)
-        return table[kd - j] @ v, q ^ low
+        return (table[kd - j] if m is None else table[m, kd - j]) @ v, q ^ low
 
     v, _ = jax.lax.while_loop(lambda st: st[1] != 0, body, (v, q.astype(jnp.int64)))
     return v
