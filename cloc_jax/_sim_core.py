@@ -14,11 +14,14 @@ start of a tuner, ...); ``B = 1`` is a single run. A step is:
    scattered back), so the cost of a reset is paid by the members that reset. More than ``slots``
    firing members at once take a pass over the whole batch (rare; still one program).
 
-The reset pass of one member (:func:`_reset_one`): the crossing instant from the Hermite root,
-two Newton steps on the exact flow (no gradient), a final differentiable step whose slope is the
-secant of ``rl`` over +-1 % of the step (well conditioned, unlike ``c_rl M z``), so that the
-derivative is the implicit-function derivative ``-ds/s'`` of the crossing instant; the jump
-(``J``, or blended for :class:`cloc_jax.Smoothed`) and the exact flow over the rest of the step.
+The reset pass of one member (:func:`_reset_fn`): the crossing instant from the exact quarter-step
+samples of the reset signal (regula falsi), four safeguarded Newton steps on the exact flow (no
+gradient), a final differentiable step whose slope is the secant of ``rl`` over +-1 % of the step
+(well conditioned, unlike ``c_rl M z``), so that the derivative is the implicit-function
+derivative ``-ds/s'`` of the crossing instant; the jump (``J``, or blended for
+:class:`cloc_jax.Smoothed`) and the exact flow over the rest of the step. The flow tables are the
+batch's, read in place through each member's row (``_Consts.member``): neither a reset nor a group
+of members copies a member's table.
 
 Reverse mode: the reset pass is rematerialized (``jax.checkpoint``): the scan stores only its
 per-step inputs, not its residuals; its loop-invariant operands are packed in one array per
