@@ -167,10 +167,7 @@ def _refine(z, bracket, packed, kd, dt, table, member=None):
     (``rl'`` ~ 1e-5 per step on the paper's CLOC) converge too, so the final step of
     :func:`_reset_tail` linearizes at the root. ``member``: ``table`` is the batch's (read in place)."""
     _, M, _, Ed, crl, _, _ = _unpack(packed)
-
-    def one(t, M, dt, kd, b, w):
-        return flow_value(t, M, dt, kd, b, w, member)
-
+    one = functools.partial(flow_value, m=member)
     d = _SLOPE_DELTA
     a0, b0, x0, L = bracket
 
@@ -208,11 +205,7 @@ def _reset_tail(z, z_end, since, packed, kd, dt, temperature, dwell, table, beta
     JmI = J - jnp.eye(J.shape[0])
     sg = jax.lax.stop_gradient
     zs, dts, tab_s, M_s = sg(z), sg(dt), sg(table), sg(M)
-    if fast:
-        def one(t, M, dt, kd, b, w):
-            return flow_value(t, M, dt, kd, b, w, member)
-    else:
-        one = flow
+    one = functools.partial(flow_value, m=member) if fast else flow
     d = _SLOPE_DELTA
     # The final step is differentiable: at the root it carries -ds/s'. s' = c_rl M w is a dot
     # product with cancellation (condition ~4e11 on the paper's CLOC: its rounding differs between
