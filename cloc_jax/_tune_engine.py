@@ -6,9 +6,13 @@ Adam on a warm-up + cosine schedule). Entries of ``u`` where ``mask == 0`` are h
 (their gradient is zeroed and their update discarded).
 
 The value and gradient over all starts is ``jax.vmap(jax.value_and_grad(loss))`` unless the
-caller gives ``value_and_grad``, a function ``U (S, P) -> (loss (S,), grad (S, P))``: an
+caller gives ``value_and_grad``, a function ``U (S, P) -> (loss (S,), grad (S, P))`` or
+``(loss, grad, aux)`` with ``aux`` a pytree of ``(S, ...)`` arrays (the terms of the loss): an
 objective that is cheaper batched by hand (one batched simulation for every start) plugs in
 there, and the rest of the loop does not change.
+
+:func:`evaluate` runs the same compiled chunk with every step inactive, to read the loss and
+``aux`` at given points at the schedule's end (a tuner's result): a run compiles one program.
 
 The loop runs in jitted chunks of ``chunk`` steps (``lax.scan``); between chunks it reports
 progress, checks early stopping and hands the state to ``on_chunk`` (where the session of
@@ -33,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-__all__ = ["EngineState", "Interrupted", "check_state", "initial_state", "make_optimizer", "minimize"]
+__all__ = ["EngineState", "Interrupted", "check_state", "evaluate", "initial_state", "make_optimizer", "minimize"]
 
 _STATUSES = ("running", "interrupted", "max_steps", "converged")
 
@@ -280,13 +284,25 @@ def _build_chunk_cached(loss, mask: tuple, steps: int, chunk: int, opt_key, valu
         vg = _with_step(value_and_grad)
     mask = jnp.asarray(mask, jnp.float64)
 
-    def body(carry, _):
-        step, U, st, best_l, best_U, alive = carry
-        active = step < steps
-        lval, g = vg(U, step)
+    def with_aux(U, step):
+        out = vg(U, step)
+        if not isinstance(out, tuple) or len(out) not in (2, 3):
+            raise ValueError("value_and_grad must return (loss, grad) or (loss, grad, aux)")
+        lval, g = out[0], out[1]
         if jnp.shape(lval) != U.shape[:1] or jnp.shape(g) != U.shape:
             raise ValueError(f"value_and_grad must map U {U.shape} to (loss {U.shape[:1]}, grad {U.shape}), got "
                              f"shapes {jnp.shape(lval)} and {jnp.shape(g)}")
+        return lval, g, (out[2] if len(out) == 3 else {})
+
+    def body(carry, i):
+        step, U, st, best_l, best_U, alive = carry
+        active = step < steps
+        # an inactive step (a partial last chunk, or evaluate()'s steps after its first) skips the loss: the
+        # predicate is one unbatched scalar, so this is a branch, not a select
+        shapes = jax.eval_shape(with_aux, U, step)
+        lval, g, aux = jax.lax.cond(active | (i == 0), with_aux,
+                                    lambda U, step: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                                                           shapes), U, step)
         ok = jnp.isfinite(lval) & jnp.all(jnp.isfinite(g), axis=1)
         alive_now = alive & (ok | ~active)
         g = jnp.where(alive_now[:, None], g * mask, 0.0)
@@ -297,12 +313,12 @@ def _build_chunk_cached(loss, mask: tuple, steps: int, chunk: int, opt_key, valu
         best_l = jnp.where(improved, lval, best_l)
         best_U = jnp.where(improved[:, None], U, best_U)
         rec = jnp.where(active, jnp.min(jnp.where(alive_now, lval, jnp.inf)), jnp.nan)
-        return (step + active.astype(step.dtype), U_new, st_new, best_l, best_U, alive_now), (rec, lval)
+        return (step + active.astype(step.dtype), U_new, st_new, best_l, best_U, alive_now), (rec, lval, aux)
 
     @jax.jit
     def run_chunk(step, U, st, best_l, best_U, alive):
-        carry, (rec, lvals) = jax.lax.scan(body, (step, U, st, best_l, best_U, alive), None, length=chunk)
-        return carry, rec, lvals[0]
+        carry, (rec, lvals, aux) = jax.lax.scan(body, (step, U, st, best_l, best_U, alive), jnp.arange(chunk))
+        return carry, rec, lvals[0], jax.tree_util.tree_map(lambda a: a[0], aux)
 
     return run_chunk
 
@@ -311,6 +327,41 @@ def _optimizer(opt_key, steps):
     if isinstance(opt_key, tuple) and len(opt_key) == 2 and opt_key[0] == "default":
         return make_optimizer(opt_key[1], steps)
     return opt_key
+
+
+def _chunk_for(loss, U0, mask, steps, learning_rate, optimizer, chunk, value_and_grad, best_from):
+    """The compiled chunk of a run, its optimizer and the optimizer state's tree structure."""
+    U0 = jnp.asarray(U0, jnp.float64)
+    opt_key = ("default", float(learning_rate)) if optimizer is None else optimizer
+    opt = _optimizer(opt_key, steps)
+    treedef = jax.tree_util.tree_structure(opt.init(U0))
+    run_chunk = _build_chunk(loss, tuple(float(m) for m in np.asarray(mask)), steps, chunk, opt_key, value_and_grad,
+                             int(best_from))
+    return run_chunk, opt, treedef
+
+
+def _carry(state: EngineState, treedef):
+    st = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(a) for a in state.opt_leaves])
+    return (jnp.asarray(state.step, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
+            jnp.asarray(state.U), st, jnp.asarray(state.best_loss), jnp.asarray(state.best_U),
+            jnp.asarray(state.alive))
+
+
+def evaluate(loss: Callable | None, U, mask, *, steps: int, learning_rate: float = 0.05,
+             optimizer: optax.GradientTransformation | None = None, chunk: int = 50,
+             value_and_grad: Callable | None = None, best_from: int = 0):
+    """The loss ``(S,)`` and ``aux`` (``{}`` for a plain ``loss``) at the rows of ``U`` at optimizer
+    step ``steps`` (the end of any schedule inside the loss), computed by the compiled chunk of the
+    :func:`minimize` run with the same arguments: every step of the chunk inactive, the loss
+    evaluated at its first only. Nothing new is compiled after that run; ``U`` must have the
+    run's shape (starts x parameters). Returns numpy arrays."""
+    U = jnp.asarray(U, jnp.float64)
+    run_chunk, opt, treedef = _chunk_for(loss, U, mask, steps, learning_rate, optimizer, chunk, value_and_grad,
+                                         best_from)
+    state = initial_state(U, opt)
+    state.step = int(steps)
+    _, _, lval, aux = run_chunk(*_carry(state, treedef))
+    return np.asarray(lval), jax.tree_util.tree_map(np.asarray, aux)
 
 
 def minimize(loss: Callable | None, U0, mask, *, steps: int, learning_rate: float = 0.05,
@@ -333,19 +384,11 @@ def minimize(loss: Callable | None, U0, mask, *, steps: int, learning_rate: floa
     """
     if loss is None and value_and_grad is None:
         raise ValueError("minimize needs loss or value_and_grad")
-    U0 = jnp.asarray(U0, jnp.float64)
-    opt_key = ("default", float(learning_rate)) if optimizer is None else optimizer
-    opt = _optimizer(opt_key, steps)
-    treedef = jax.tree_util.tree_structure(opt.init(U0))
-    run_chunk = _build_chunk(loss, tuple(float(m) for m in np.asarray(mask)), steps, chunk, opt_key, value_and_grad,
-                             int(best_from))
+    run_chunk, opt, treedef = _chunk_for(loss, U0, mask, steps, learning_rate, optimizer, chunk, value_and_grad,
+                                         best_from)
     if state is None:
         state = initial_state(U0, opt)
-    leaves = [jnp.asarray(a) for a in state.opt_leaves]
-    st = jax.tree_util.tree_unflatten(treedef, leaves)
-    carry = (jnp.asarray(state.step, jnp.int64 if jax.config.jax_enable_x64 else jnp.int32),
-             jnp.asarray(state.U), st, jnp.asarray(state.best_loss), jnp.asarray(state.best_U),
-             jnp.asarray(state.alive))
+    carry = _carry(state, treedef)
     history = list(state.history)
 
     start_losses = list(state.start_losses)
@@ -361,7 +404,7 @@ def minimize(loss: Callable | None, U0, mask, *, steps: int, learning_rate: floa
     try:
         while current.step < steps:
             first_step = int(carry[0]) == 0
-            new_carry, rec, l0 = run_chunk(*carry)
+            new_carry, rec, l0, _ = run_chunk(*carry)
             rec = np.asarray(rec)
             if first_step:
                 start_losses = [float(v) for v in np.asarray(l0)]

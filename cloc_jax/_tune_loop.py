@@ -11,7 +11,9 @@ terms, frequency-domain (:mod:`cloc_jax._tune_terms`) and simulated
 (:mod:`cloc_jax._tune_sim_terms`), evaluated for all starts at once: one compiled program
 gives every start's value and gradient, the simulations of all terms and starts run as one
 batch, and a :class:`cloc_jax.Anneal` schedule of the smoothed reset's temperature is an input
-of that program (never a recompile).
+of that program (never a recompile). The result's parameters and terms at the best and the
+start point are read by that program too (:meth:`cloc_jax._tune_session.TuningSession.evaluate`):
+a run compiles one program.
 
 Parameters are constrained by reparametrization (:class:`cloc_jax.Param`). The simulations'
 ``n_bits`` (static) is fixed from the start point with 3 spare bits (an 8x margin on
@@ -21,20 +23,18 @@ Parameters are constrained by reparametrization (:class:`cloc_jax.Param`). The s
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable, Mapping, Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._tune_engine import EngineState
-from ._tune_objective import LoopObjectiveFunction, as_loop_dict, loop_objective_function
+from ._tune_objective import as_loop_dict, loop_objective_function
 from ._tune_params import as_param
 from ._tune_session import TuneInterrupted, TuningSession, check_real, check_run_settings
 from ._validate import check_range, require_x64
 
-__all__ = ["LoopTuneInterrupted", "LoopTuneResult", "tune_loop"]
+__all__ = ["LoopTuneInterrupted", "LoopTuneResult", "start_terms", "tune_loop"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,11 +89,6 @@ class LoopTuneResult:
 
 # one interrupt class for every tuner (``except cloc_jax.TuneInterrupted`` catches tune_loop's too)
 LoopTuneInterrupted = TuneInterrupted
-
-
-@functools.lru_cache(maxsize=16)
-def _jitted_values(fn: LoopObjectiveFunction):
-    return jax.jit(lambda u: fn.values(u, fn.temperature(fn.steps)))
 
 
 def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequence[str] = (), steps: int = 60,
@@ -163,6 +158,30 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
         On Ctrl-C (``cloc_jax.LoopTuneInterrupted`` is the same class); ``.result`` is the
         best :class:`LoopTuneResult` so far (checkpointed if asked).
     """
+    session = _session(loop_builder_or_loop, objective, params, fixed=fixed, steps=steps, learning_rate=learning_rate,
+                       optimizer=optimizer, optimizer_name=optimizer_name, n_starts=n_starts, spread=spread,
+                       seed=seed, tol=tol, patience=patience, chunk=chunk, checkpoint=checkpoint,
+                       checkpoint_every=checkpoint_every, resume=resume)
+    return session.run(callback)
+
+
+def start_terms(loop_builder_or_loop, objective, params: Mapping, **settings) -> dict:
+    """Term name -> value (float) at the start point, at the end of the anneal schedule, computed by
+    the compiled chunk that :func:`tune_loop` with the same arguments runs: called first (the
+    command line's check of its start point), it compiles the run's one program and the run then
+    compiles nothing. ``settings``: :func:`tune_loop`'s keywords (``callback`` excluded); a
+    ``resume`` is not read (the chunk does not depend on it)."""
+    settings = {k: v for k, v in settings.items() if k != "resume"}
+    session = _session(loop_builder_or_loop, objective, params, **settings)
+    (_, aux), = session.evaluate([session.U0[0]])
+    return aux["terms"]
+
+
+def _session(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequence[str] = (), steps: int = 60,
+             learning_rate: float | None = None, optimizer=None, optimizer_name=None, n_starts: int = 1,
+             spread: float = 0.1, seed: int = 0, tol: float | None = None, patience: int = 20, chunk: int = 5,
+             checkpoint=None, checkpoint_every: int | None = None, resume=None) -> TuningSession:
+    """:func:`tune_loop`'s checks and its :class:`TuningSession` (not yet run)."""
     require_x64("tune_loop")
     run = check_run_settings(steps=steps, n_starts=n_starts, chunk=chunk, seed=seed, patience=patience,
                              learning_rate=learning_rate, tol=tol, checkpoint=checkpoint,
@@ -184,25 +203,24 @@ def tune_loop(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequen
     if not free:
         raise ValueError("no parameter left to tune: every name is fixed")
     fn = loop_objective_function(loop_builder_or_loop, objective, specs, steps=run.steps)
-    builder, objective, to_p, u0 = fn.builder, fn.objective, fn.to_p, fn.u0
+    builder, objective, u0 = fn.builder, fn.objective, fn.u0
     start = {n: float(specs[n].start) for n in names}
     mask = np.array([1.0 if n in free else 0.0 for n in names])
     problem = dict(kind="tune_loop", params={n: dataclasses.asdict(specs[n]) for n in names}, free=list(free),
                    objective=repr(objective), spread=spread)
-    vals_jit = _jitted_values(fn)
 
     def result(st: EngineState) -> LoopTuneResult:
         i = st.best_index
         u = u0 if not np.isfinite(st.best_loss[i]) else st.best_U[i]
-        p = {k: float(v) for k, v in to_p(jnp.asarray(u)).items()}
-        both = [{k: float(v) for k, v in vals_jit(jnp.asarray(x)).items()} for x in (u, u0)]
-        tot = [float(objective.total(b)) for b in both]
-        return LoopTuneResult(p, dict(start), tot[0], tot[1], both[0], both[1], tuple(st.history), st.step,
-                              st.status, free, builder)
+        # the parameters and terms at the best and the start point at the final temperature, by the run's own
+        # compiled chunk (no other program, no eager kernels)
+        (tot, aux), (tot0, aux0) = session.evaluate([u, u0])
+        return LoopTuneResult(aux["params"], dict(start), tot, tot0, aux["terms"], aux0["terms"], tuple(st.history),
+                              st.step, st.status, free, builder)
 
     anneal = objective.anneal
     session = TuningSession(run, None, u0, mask, spread * mask, problem, result,
                             start_error=f"the loop objective is NaN/inf at the start point {start}", resume=resume,
                             name="tune_loop", value_and_grad=fn.value_and_grad,
                             best_from=0 if anneal is None else anneal.best_from(run.steps))
-    return session.run(callback)
+    return session

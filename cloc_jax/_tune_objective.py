@@ -358,15 +358,18 @@ class LoopObjectiveFunction:
         return self.loss(u)
 
     def value_and_grad(self, U, step):
-        """``(loss (S,), grad (S, P))`` at the rows of ``U``, the temperature of optimizer step ``step``."""
+        """``(loss (S,), grad (S, P), aux)`` at the rows of ``U``, the temperature of optimizer step
+        ``step``; ``aux`` (the engine's): ``{"terms": term name -> (S,) unweighted values, "params":
+        parameter name -> (S,) values}``."""
         temperature = self.temperature(step)
 
         def total(U):
-            tot = self.objective.total(self.batched_values(U, temperature))
-            return jnp.sum(tot), tot
+            vals = self.batched_values(U, temperature)
+            tot = self.objective.total(vals)
+            return jnp.sum(tot), (tot, vals)
 
-        g, tot = jax.grad(total, has_aux=True)(U)
-        return tot, g
+        g, (tot, vals) = jax.grad(total, has_aux=True)(U)
+        return tot, g, {"terms": vals, "params": self.to_p(U)}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

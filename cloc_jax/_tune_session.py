@@ -47,7 +47,7 @@ import numpy as np
 import optax
 
 from ._checkpoint import CHECKPOINT_VERSION, atomic_write_json, read_json, to_jsonable
-from ._tune_engine import EngineState, Interrupted, check_state, initial_state, make_optimizer, minimize
+from ._tune_engine import EngineState, Interrupted, check_state, evaluate, initial_state, make_optimizer, minimize
 from ._validate import check_int, check_positive
 
 __all__ = ["RunSettings", "TuneInterrupted", "TuningSession", "check_real", "check_run_settings",
@@ -324,6 +324,26 @@ class TuningSession:
         if s.checkpoint is not None and s.checkpoint_every is not None:
             self.write_checkpoint(st)
         return self._finish(st)
+
+    def evaluate(self, points):
+        """The loss and ``aux`` of ``value_and_grad`` at each of ``points`` (rows of unconstrained
+        parameters; ``n_starts`` of them a call) at the end of the schedule, by the run's compiled
+        chunk (:func:`cloc_jax._tune_engine.evaluate`: nothing new is compiled): a list of
+        ``(loss: float, aux)``, ``aux`` with float leaves, one per point."""
+        s = self.settings
+        points = [np.asarray(p, np.float64) for p in points]
+        S = self.U0.shape[0]
+        out = []
+        for k in range(0, len(points), S):
+            rows = points[k:k + S]
+            U = np.tile(rows[0], (S, 1))
+            U[:len(rows)] = rows
+            lval, aux = evaluate(self.loss, U, self.mask, steps=s.steps,
+                                 learning_rate=0.0 if s.learning_rate is None else s.learning_rate,
+                                 optimizer=s.optimizer, chunk=s.chunk, value_and_grad=self.value_and_grad,
+                                 best_from=self.best_from)
+            out += [(float(lval[i]), jax.tree_util.tree_map(lambda a: float(a[i]), aux)) for i in range(len(rows))]
+        return out
 
     def _finish(self, st: EngineState):
         failed = int((~st.alive).sum())

@@ -9,6 +9,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from compile_counter import backend_compiles
 
 import cloc_jax as cj
 from cloc_jax.cli import main
@@ -58,8 +59,14 @@ def runs(tmp_path_factory):
         cut = d / "cut"
         real = cli._progress_class
 
+        mark = []
+
         def ctrl_c_at_2():
             class P(real()):
+                def compiling(self):
+                    super().compiling()
+                    mark.append(len(names))  # the start check is done: the run's program exists
+
                 def __call__(self, step, steps, loss):
                     super().__call__(step, steps, loss)
                     if step >= 2:
@@ -72,14 +79,15 @@ def runs(tmp_path_factory):
         import io
 
         err = io.StringIO()
-        with contextlib.redirect_stderr(err):
+        with contextlib.redirect_stderr(err), backend_compiles() as names:
             rc = main(["tune-loop", str(cfg), "--out", str(cut)])
         assert rc == 130, err.getvalue()
+        late = names[mark[0]:]  # compiled after the start check: the run and its result
         part = _json(cut / "result.json")
         ck_step = _json(cut / "checkpoint.json")["state"]["step"]
         mp.setattr(cli, "_progress_class", real)
         assert main(["tune-loop", str(cfg), "--out", str(cut), "--resume", "--quiet"]) == 0
-        yield {"d": d, "cfg": cfg, "out": cut, "err": err.getvalue(), "part": part, "ck_step": ck_step}
+        yield {"d": d, "cfg": cfg, "out": cut, "err": err.getvalue(), "part": part, "ck_step": ck_step, "late": late}
 
 
 # ----------------------------------------------------------------------------- mapping, no run
@@ -196,7 +204,9 @@ def test_pade_is_the_closed_form_delay():
 def test_run_then_resume_equals_tune_loop_called_directly(runs):
     """Ctrl-C at step 2 + --resume gives, bit for bit, the uninterrupted tune_loop of the same problem,
     built here object by object."""
-    assert "compiling the objective (first step)..." in runs["err"] and "--resume" in runs["err"]
+    assert "compiling the objective (first step)" in runs["err"] and "compiled and evaluated in" in runs["err"]
+    assert "--resume" in runs["err"]
+    assert runs["late"] == [], runs["late"]  # one program: the start check's; the run and its result reuse it
     part = runs["part"]
     assert part["status"] == "interrupted" and part["steps"] == 2 and runs["ck_step"] == 2
     res = _json(runs["out"] / "result.json")

@@ -107,6 +107,8 @@ def test_annealed_run_ends_on_numbers_the_hard_simulator_reproduces_and_compiles
 
         res = cj.tune_loop(LOOP_OS, obj, PARAMS_OS, steps=6, chunk=2, learning_rate=0.05, callback=cb)
     assert late and marks[-1] == marks[0], names[marks[0]:]  # nothing compiled after the first chunk
+    # ... nor for the result: its terms at the best and start points come from the same compiled chunk
+    assert len(names) == marks[0], names[marks[0]:]  # XXX
     assert res.loss < res.start_loss
     # the loss's own numbers at the end: the final (coldest) temperature
     fn = cj.loop_objective_function(LOOP_OS, obj, {k: res.params[k] for k in PARAMS_OS}, steps=6)
@@ -114,6 +116,10 @@ def test_annealed_run_ends_on_numbers_the_hard_simulator_reproduces_and_compiles
     assert float(T_end) == pytest.approx(1e-3)
     # under jit: one program (~6 s) instead of ~300 eager kernels (~15 s); the same function of u and T
     vals = jax.jit(fn.values)(jnp.asarray(fn.u0), T_end)
+    # the result reports the loss's own terms at its point, at the final temperature
+    for k in vals:
+        assert res.terms[k] == pytest.approx(float(vals[k]), rel=1e-9, abs=1e-12), k
+    assert res.loss == pytest.approx(float(fn.objective.total(vals)), rel=1e-9, abs=1e-12)
     loop = res.loops()
     loop = loop if isinstance(loop, cj.Loop) else next(iter(loop.values()))
     # hard resets, a quarter of the step, apart from the loss: both judge runs in one batch (one compiled

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compile_counter import backend_compiles
 
 import cloc_jax
 from cloc_jax._tune_cglp import TuneInterrupted, cglp_df, cglp_loss, step6_orders, tune_cglp
@@ -187,6 +188,38 @@ def test_batched_value_and_grad_gives_the_vmapped_trajectory():
     assert min(ref.history) == pytest.approx(float(np.min(ref.best_loss)), rel=1e-15)
     with pytest.raises(ValueError, match="value_and_grad must map"):
         minimize(None, U0, mask, value_and_grad=lambda U: (jnp.sum(U), U), **kw)
+
+
+def test_evaluate_reads_loss_and_aux_at_the_schedules_end_by_the_runs_own_chunk():
+    """engine.evaluate: the loss and aux of a (U, step) value_and_grad at optimizer step ``steps``
+    (a schedule inside the loss ends there), by the compiled chunk of the run; a partial last chunk
+    and evaluate's inactive steps skip the loss (counted here), the trajectory is unchanged."""
+    from cloc_jax._tune_engine import evaluate
+
+    c = jnp.array([0.3, -0.7])
+    calls = []
+
+    def value_and_grad(U, step):
+        jax.debug.callback(lambda: calls.append(1))  # one host call per evaluation actually run
+        scale = 1.0 + step / 10.0  # a schedule: the loss at step s is scale(s) |u - c|^2
+        val = scale * jnp.sum((U - c) ** 2, axis=1)
+        return val, 2.0 * scale * (U - c), {"scale": jnp.full(U.shape[:1], scale), "u0": U[:, 0]}
+
+    U0 = np.array([[1.0, 1.0], [-0.5, 0.2]])
+    kw = dict(steps=7, chunk=3, learning_rate=0.1, value_and_grad=value_and_grad)
+    st = minimize(None, U0, np.ones(2), **kw)
+    jax.effects_barrier()
+    assert st.step == 7 and len(st.history) == 7
+    assert len(calls) == 7  # 3 chunks of 3 steps: the last chunk's two inactive steps ran no loss
+    calls.clear()
+    pts = np.array([[0.1, 0.2], [2.0, -1.0]])
+    with backend_compiles() as names:
+        lval, aux = evaluate(None, pts, np.ones(2), **kw)
+        jax.effects_barrier()
+    assert names == [] and len(calls) == 1  # the run's program, the loss once
+    np.testing.assert_allclose(lval, 1.7 * np.sum((pts - np.asarray(c)) ** 2, axis=1), rtol=1e-14)
+    np.testing.assert_allclose(aux["scale"], [1.7, 1.7], rtol=1e-15)
+    np.testing.assert_array_equal(aux["u0"], pts[:, 0])
 
 
 def test_custom_optimizer_is_applied_exactly():

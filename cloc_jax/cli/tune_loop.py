@@ -604,15 +604,24 @@ def load_config(path, steps: int | None = None) -> Problem:
     return Problem(builder, objective, params, fixed, run_kw, config, fn)
 
 
-def check_start(problem: Problem, path) -> dict:
-    """Term values at the start point (compiles the objective's forward pass, which the result
-    reuses); a NaN/inf is bad input naming its terms."""
-    import jax.numpy as jnp
+def _tune_kwargs(problem: Problem) -> dict:
+    """The settings of the run, as :func:`cloc_jax.tune_loop` keywords."""
+    s = problem.settings
+    return dict(fixed=problem.fixed, steps=s["steps"], learning_rate=s["learning_rate"], n_starts=s["n_starts"],
+                spread=s["spread"], seed=s["seed"], tol=s["tol"], patience=s["patience"], chunk=s["chunk"],
+                checkpoint_every=s["checkpoint_every"])
+
+
+def check_start(problem: Problem, path, checkpoint) -> dict:
+    """Term values at the start point, at the end of the anneal schedule: compiles the run's one
+    program (:func:`cloc_jax._tune_loop.start_terms`; the run reuses it); a NaN/inf is bad input
+    naming its terms."""
     import numpy as np
 
-    from .._tune_loop import _jitted_values
+    from .._tune_loop import start_terms
 
-    vals = {k: float(v) for k, v in _jitted_values(problem.fn)(jnp.asarray(problem.fn.u0)).items()}
+    vals = start_terms(problem.builder, problem.objective, problem.params, checkpoint=checkpoint,
+                       **_tune_kwargs(problem))
     bad = [k for k, v in vals.items() if not np.isfinite(v)]
     if bad:
         start = {k: p.start for k, p in problem.params.items()}
@@ -637,10 +646,8 @@ def _progress_class():
     from . import tune as tune_cli
 
     class Progress(tune_cli._Progress):
-        def compiling(self):
-            if self.enabled:
-                print(f"{PROG}: compiling the objective (first step)...", file=sys.stderr, flush=True)
-                self.t0 = time.perf_counter()
+        def compiling(self):  # the start check compiled the run's program: only the clock starts here
+            self.t0 = time.perf_counter()
 
     return Progress
 
@@ -734,8 +741,10 @@ def _run(args) -> int:
                 resumed_from = read_json(ck).get("state", {}).get("step")
             else:
                 say(f"no checkpoint in {out} yet; starting that run from step 0")
-        say("evaluating the objective at the start point (compiles its forward pass)...")
-        start_vals = check_start(problem, args.config)
+        say("compiling the objective (first step), then evaluating it at the start point...")
+        t_compile = time.perf_counter()
+        start_vals = check_start(problem, args.config, ck)
+        say(f"compiled and evaluated in {time.perf_counter() - t_compile:.1f} s")
         if not args.quiet:
             print("  start: " + ", ".join(f"{k} {v:.6g}" for k, v in start_vals.items()), file=sys.stderr)
         # everything is checked: now DIR may be written
@@ -750,13 +759,9 @@ def _run(args) -> int:
             raise _Bad(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
         progress = _progress_class()(not args.quiet)
         progress.compiling()
-        s = problem.settings
         try:
-            res = tune_loop(problem.builder, problem.objective, problem.params, fixed=problem.fixed,
-                            steps=s["steps"], learning_rate=s["learning_rate"], n_starts=s["n_starts"],
-                            spread=s["spread"], seed=s["seed"], tol=s["tol"], patience=s["patience"],
-                            chunk=s["chunk"], callback=progress, checkpoint=ck,
-                            checkpoint_every=s["checkpoint_every"], resume=resume)
+            res = tune_loop(problem.builder, problem.objective, problem.params, callback=progress, checkpoint=ck,
+                            resume=resume, **_tune_kwargs(problem))
         except TuneInterrupted as exc:
             progress.close()
             atomic_write_json(result_file, _result_dict(exc.result, problem, args, time.perf_counter() - t0,
