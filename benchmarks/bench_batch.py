@@ -9,7 +9,10 @@ Cases (the paper's CLOC, kappa = default, 100 Hz bandwidth):
    before the block path), with ``batch_size=1`` at the default block beside them; median of
    repeats, and the largest difference of the ratios (they must agree to rounding).
 2. Batch scaling: ``simulate_batch`` of the step response (2000 steps of 10 us) for B kp values,
-   B = 1 .. 64, at the default block and at ``block=1``; the exponent p of time ~ B^p, and the
+   B = 1 .. 64, at the default block, at ``block=1`` and at ``block=16`` (the default switches from
+   the first to the second at 100,000 member-steps, so its curve mixes two paths: each path's own
+   exponent is reported, and the largest batch against that many one-member runs on the faster
+   path); the exponent p of time ~ B^p, and the
    cost per member-step beside a FLOP estimate
    of the linear part of a step (the exact step ``Phi z``, ``2 N^2`` flops, plus the quarter-step
    samples ``3 x 2N`` and the outputs ``5 x 2N``).
@@ -83,20 +86,28 @@ def _batch_case(quick, rep):
             return cj.simulate_batch(loops, refs, n, dt, n_bits=bits, delay=0.0, stacked=True, block=block).y
         return jax.jit(f)
 
-    ts, ts1 = [], []
+    ts, ts1, ts16 = [], [], []
     for B in Bs:
         kps = loop.kp * jnp.linspace(0.9, 1.1, B)
-        f, f1 = program(B, None), program(B, 1)
-        t, t1 = H.compare_many([lambda f=f, k=kps: f(k), lambda f=f1, k=kps: f(k)],
-                               names=(f"simulate_batch B={B}", f"simulate_batch B={B} block=1"), **rep)
+        f, f1, f16 = program(B, None), program(B, 1), program(B, 16)
+        t, t1, t16 = H.compare_many([lambda f=f, k=kps: f(k), lambda f=f1, k=kps: f(k), lambda f=f16, k=kps: f(k)],
+                                    names=(f"simulate_batch B={B}", f"simulate_batch B={B} block=1",
+                                           f"simulate_batch B={B} block=16"), **rep)
         ts.append(t)
         ts1.append(t1)
-    mins, mins1 = [t.min_s for t in ts], [t.min_s for t in ts1]
+        ts16.append(t16)
+    mins, mins1, mins16 = [t.min_s for t in ts], [t.min_s for t in ts1], [t.min_s for t in ts16]
+    # the default picks block=1 below 100,000 member-steps (B <= 16 here) and the block path above: its
+    # curve mixes the two paths. Beside it each path's own curve, and what a batch of the largest B
+    # gains against the same members run one at a time on the faster path for one member
+    single = min(mins1[0], mins16[0]) if Bs[0] == 1 else None
     N = int(np.asarray(cj.closed_loop(loop).A).shape[0]) + 2  # loop states + the reference generator
     flops = 2 * N * N + 8 * 2 * N
     per = [m / (B * n) for m, B in zip(mins, Bs)]
     p = dict(x_name="batch", x=Bs, min_s=mins, median_s=[t.median_s for t in ts], steps=n, dt=dt,
              block1_min_s=mins1, block1_exponent=round(_slope(Bs, mins1), 3),
+             block16_min_s=mins16, block16_exponent=round(_slope(Bs, mins16), 3),
+             batch_gain_vs_best_single=None if single is None else Bs[-1] * single / mins[-1],
              per_member_step_s=per, state_dim=N, linear_step_flops=flops,
              gflops_linear_part=[flops / x / 1e9 for x in per])
     return H.case(f"simulate_batch, paper CLOC step, {n} steps: batch {Bs[0]}..{Bs[-1]}", params=p, project=ts[-1],
@@ -104,7 +115,9 @@ def _batch_case(quick, rep):
                   target=None if quick else {"description": "batch exponent <= 0.5 from 1 to 64",
                                              "met": bool(_slope(Bs, mins) <= 0.5)},
                   notes="per member-step cost and the linear step's FLOP estimate in params; peer and "
-                        "block1_*: the same batches with block=1 (each step on its own)")
+                        "block1_*: the same batches with block=1 (each step on its own); block16_*: the block "
+                        "path at every B (the default takes it from 100,000 member-steps only, B = 64 here); "
+                        "batch_gain_vs_best_single: B_max one-member runs on the faster path over the batch")
 
 
 def _steps_case(quick, rep):
