@@ -312,11 +312,8 @@ class TuningSession:
                 last[0] = st.step
 
         try:
-            st = minimize(self.loss, self.U0, self.mask, steps=s.steps,
-                          learning_rate=0.0 if s.learning_rate is None else s.learning_rate, optimizer=s.optimizer,
-                          chunk=s.chunk, tol=s.tol, patience=s.patience, state=self.state, callback=callback,
-                          on_chunk=on_chunk, start_error=self.start_error, value_and_grad=self.value_and_grad,
-                          best_from=self.best_from)
+            st = minimize(self.loss, self.U0, self.mask, tol=s.tol, patience=s.patience, state=self.state,
+                          callback=callback, on_chunk=on_chunk, start_error=self.start_error, **self._chunk_kwargs())
         except Interrupted as exc:
             if s.checkpoint is not None:
                 self.write_checkpoint(exc.state)
@@ -330,7 +327,6 @@ class TuningSession:
         parameters; ``n_starts`` of them a call) at the end of the schedule, by the run's compiled
         chunk (:func:`cloc_jax._tune_engine.evaluate`: nothing new is compiled): a list of
         ``(loss: float, aux)``, ``aux`` with float leaves, one per point."""
-        s = self.settings
         points = [np.asarray(p, np.float64) for p in points]
         S = self.U0.shape[0]
         out = []
@@ -338,12 +334,16 @@ class TuningSession:
             rows = points[k:k + S]
             U = np.tile(rows[0], (S, 1))
             U[:len(rows)] = rows
-            lval, aux = evaluate(self.loss, U, self.mask, steps=s.steps,
-                                 learning_rate=0.0 if s.learning_rate is None else s.learning_rate,
-                                 optimizer=s.optimizer, chunk=s.chunk, value_and_grad=self.value_and_grad,
-                                 best_from=self.best_from)
+            lval, aux = evaluate(self.loss, U, self.mask, **self._chunk_kwargs())
             out += [(float(lval[i]), jax.tree_util.tree_map(lambda a: float(a[i]), aux)) for i in range(len(rows))]
         return out
+
+    def _chunk_kwargs(self) -> dict:
+        """The engine's keywords that decide the compiled chunk: :meth:`run` and :meth:`evaluate`
+        pass the same ones, so that the evaluation reuses the run's program."""
+        s = self.settings
+        return dict(steps=s.steps, learning_rate=0.0 if s.learning_rate is None else s.learning_rate,
+                    optimizer=s.optimizer, chunk=s.chunk, value_and_grad=self.value_and_grad, best_from=self.best_from)
 
     def _finish(self, st: EngineState):
         failed = int((~st.alive).sum())

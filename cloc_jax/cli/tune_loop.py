@@ -510,7 +510,6 @@ class Problem:
     fixed: tuple
     settings: dict  # tune_loop's run keywords (steps, ...)
     config: dict  # the file's contents, with --steps applied (JSON-able)
-    fn: object = None  # the objective function prepared at the start point
 
 
 def load_config(path, steps: int | None = None) -> Problem:
@@ -593,15 +592,15 @@ def load_config(path, steps: int | None = None) -> Problem:
         objective = LoopObjective(tuple(t for _, t in terms), anneal=anneal)
     except (TypeError, ValueError) as exc:
         raise _Bad(f"{path}: [[terms]]: {exc}") from None
-    try:
-        fn = loop_objective_function(builder, objective, params, steps=run_kw["steps"])
+    try:  # the terms prepared at the start point: a bad term setting named here, before anything runs
+        loop_objective_function(builder, objective, params, steps=run_kw["steps"])
     except (TypeError, ValueError) as exc:
         raise _Bad(f"{path}: [[terms]]: {exc}") from None
     config = copy.deepcopy(cfg)
     config.setdefault("optimizer", {})
     if steps is not None:
         config["optimizer"]["steps"] = int(steps)
-    return Problem(builder, objective, params, fixed, run_kw, config, fn)
+    return Problem(builder, objective, params, fixed, run_kw, config)
 
 
 def _tune_kwargs(problem: Problem) -> dict:
