@@ -40,6 +40,9 @@ def main(argv=None) -> int:
                          "`cloc-jax reproduce` reads) instead of --out, with the tuned loops measured again "
                          "at a quarter of every dt")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--start", choices=("printed", "stable"), default="printed",
+                    help="start point: the printed CLOC (default) or the printed CLOC with kappa lowered until "
+                         "every base linear loop is stable (simulated stage; cloc_jax.paper.starts.stable_start)")
     args = ap.parse_args(argv)
     if args.builtin and args.no_measure:
         ap.error("--builtin needs the measurements (drop --no-measure)")
@@ -59,7 +62,7 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
 
     res = cloc_jax.tune_paper_cloc(steps=args.steps, stage=args.stage, learning_rate=args.learning_rate,
-                                   measure=not args.no_measure, callback=progress, seed=args.seed)
+                                   measure=not args.no_measure, callback=progress, seed=args.seed, start=args.start)
     res["progress"] = marks
     res["seed"] = args.seed
     if args.builtin:
@@ -103,11 +106,12 @@ def _figure(res, path):
     import matplotlib.pyplot as plt
 
     import cloc_jax
+    from cloc_jax.paper.design import paper_start
     from cloc_jax.paper.tuning import paper_cloc_builder
 
     build = paper_cloc_builder()
     loops = {"pid": {f"{b:g}": cloc_jax.paper_example("pid", b) for b in (50.0, 100.0, 200.0)},
-             "printed": build({k: jnp.asarray(v) for k, v in res["start"].items()}),
+             "printed": build({k: jnp.asarray(v) for k, v in paper_start().items()}),
              "tuned": build({k: jnp.asarray(v) for k, v in res["params"].items()})}
     style = {"pid": dict(color="0.45", ls="--", label="PID"), "printed": dict(color="C0", ls="-", label="CLOC, printed"),
              "tuned": dict(color="C3", ls="-", label="CLOC, tuned")}

@@ -4,6 +4,7 @@
   the printed CLOC, :func:`paper_cloc`, that takes every parameter as an override;
 - :mod:`~cloc_jax.paper.tuned`: the tuned CLOC shipped with the package and its loader;
 - :mod:`~cloc_jax.paper.objectives`, :mod:`~cloc_jax.paper.tuning`: the loop tuner on the example;
+  :mod:`~cloc_jax.paper.starts`: where it starts (the printed CLOC, or made base-linear stable);
 - :mod:`~cloc_jax.paper.pipeline`: ``reproduce``, the figures and the report, run as the
   stages of :mod:`~cloc_jax.paper.stages`; :mod:`~cloc_jax.paper.claims` checks the paper's
   claims against them and :mod:`~cloc_jax.paper.report` writes ``report.json`` / ``report.md``.

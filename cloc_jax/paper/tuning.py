@@ -43,10 +43,17 @@ from .._lti import named_lti
 from .._margins import phase_margin
 from .._tune_loop import tune_loop
 from .._tune_params import Param
+from .._tune_terms import StabilityTerm
 from .._validate import check_int, check_positive, check_range
 from .design import BANDWIDTHS_HZ, PAPER, paper_cloc, paper_example, paper_start
-from .objectives import (df_sensitivity, paper_df_objective, paper_objective, pid_sensitivity, pid_step_overshoot,
-                         printed_tracking_ratios)
+from .objectives import (
+    df_sensitivity,
+    paper_df_objective,
+    paper_objective,
+    pid_sensitivity,
+    pid_step_overshoot,
+    printed_tracking_ratios,
+)
 
 __all__ = ["DEFAULT_FREE_DF", "DEFAULT_FREE_LOOP", "measure_paper_loops", "paper_cloc_builder", "paper_tuning_problem",
            "tune_paper_cloc"]
@@ -193,7 +200,7 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
                          free=None, kappa=None, weights=None, pm_target_deg=None,
                          trust_factor: float | None = math.exp(1.2), relative: bool = True,
                          objective_kw: Mapping | None = None, bandwidths_hz=BANDWIDTHS_HZ,
-                         measure_printed: bool = False) -> dict:
+                         measure_printed: bool = False, start="printed") -> dict:
     """What :func:`tune_paper_cloc` minimises, without running it (benchmarks, custom optimisers).
 
     Parameters
@@ -208,12 +215,15 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
         The DF stage needs the default three (its phase-margin floors).
     measure_printed : bool
         Also measure the printed loops (:func:`measure_paper_loops`, minutes); default False.
+    start : str or mapping
+        As :func:`tune_paper_cloc`.
 
     Returns
     -------
     dict
         ``builder`` (:func:`paper_cloc_builder`), ``objective`` (a :class:`cloc_jax.LoopObjective`),
-        ``specs`` (name -> :class:`cloc_jax.Param`, every parameter), ``fixed`` (the held names),
+        ``specs`` (name -> :class:`cloc_jax.Param`, every parameter; its start values those of
+        ``start``, its bounds those of the printed CLOC), ``fixed`` (the held names),
         ``steps``, ``learning_rate``, ``tune_kw`` (the stage's defaults of ``chunk``, ``n_starts``,
         ``spread``), ``track_fraction``, ``printed_loops``, ``out`` (``reference_df`` in the DF
         stage, ``wall_measure_printed_s``) and ``measured`` (``{"printed": ...}`` with
@@ -240,26 +250,27 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
         raise ValueError(f"bandwidths_hz must contain 100 (the phase-margin term's loop), got {list(bws)}")
     if stage == "df" and bws != tuple(BANDWIDTHS_HZ):
         raise ValueError(f"the DF stage needs bandwidths_hz={BANDWIDTHS_HZ} (its phase-margin floors), got {list(bws)}")
-    start = paper_start(kappa)
+    printed = paper_start(kappa)
     qmax = 1e7 ** (1 / 7)  # every corner of Q below 1e6 omega_h (as tune_cglp's max_corner)
-    specs = {"gamma": Param(start["gamma"], -1.0, 1.0)}
+    specs = {"gamma": Param(printed["gamma"], -1.0, 1.0)}
     for n in ("zeta", "eta"):
-        lo, hi = (1.0, qmax) if trust_factor is None else (max(1.0, start[n] / trust_factor),
-                                                          min(qmax, start[n] * trust_factor))
-        specs[n] = Param(start[n], lo, hi)
+        lo, hi = (1.0, qmax) if trust_factor is None else (max(1.0, printed[n] / trust_factor),
+                                                          min(qmax, printed[n] * trust_factor))
+        specs[n] = Param(printed[n], lo, hi)
     for n in ("omega_r", "kappa", "omega_f", "omega_l", "omega_d", "omega_t", "omega_i"):
-        specs[n] = Param(start[n], 0.0, None) if trust_factor is None else \
-            Param(start[n], start[n] / trust_factor, start[n] * trust_factor)
-    specs = {n: specs[n] for n in start}
+        specs[n] = Param(printed[n], 0.0, None) if trust_factor is None else \
+            Param(printed[n], printed[n] / trust_factor, printed[n] * trust_factor)
+    specs = {n: specs[n] for n in printed}
     unknown = [n for n in free if n not in specs]
     if unknown:
         raise ValueError(f"free: unknown parameter(s) {unknown}; allowed {list(specs)}")
     fixed = tuple(n for n in specs if n not in free)
+    _check_start(start, stage, specs, free)  # before the minutes of reference runs
     builder = paper_cloc_builder(bws)
     okw = dict(objective_kw or {})
     out, measured, tune_kw = {}, {}, {}
     frac = okw.get("track_fraction", 0.05)
-    printed_loops = builder({k: jnp.asarray(v) for k, v in start.items()})
+    printed_loops = builder({k: jnp.asarray(v) for k, v in printed.items()})
     if measure_printed:  # (the simulated stage's references are computed by its own objective's runs)
         t1 = time.perf_counter()
         measured["printed"] = measure_paper_loops(printed_loops, track_fractions=(frac, 2 * frac))
@@ -281,6 +292,9 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
             okw.setdefault("step_reference", pid_step_overshoot(bws, okw.get("step_ms_at_100hz", 30.0)))
         obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
         tune_kw.update(chunk=10, n_starts=4, spread=0.15)
+    point = _start_values(start, stage, builder, obj, specs, free)
+    out["start_from"] = start if isinstance(start, str) else "given"
+    specs = {n: Param(point[n], sp.lower, sp.upper) for n, sp in specs.items()}
     return dict(builder=builder, objective=obj, specs=specs, fixed=fixed, steps=steps, learning_rate=learning_rate,
                 tune_kw=tune_kw, track_fraction=frac, printed_loops=printed_loops, out=out, measured=measured)
 
@@ -288,7 +302,7 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
 def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rate: float | None = None, free=None,
                     kappa=None, weights=None, pm_target_deg=None, trust_factor: float | None = math.exp(1.2),
                     measure: bool = True, relative: bool = True, callback: Callable | None = None,
-                    objective_kw: Mapping | None = None, **tune_kw) -> dict:
+                    objective_kw: Mapping | None = None, start="printed", **tune_kw) -> dict:
     """Tune the printed CLOC on the paper's example (module docstring); returns a JSON-able dict.
 
     ``stage="df"`` (default): Adam on :func:`paper_df_objective` (describing-function tracking
@@ -300,8 +314,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     simulator, gradients through it), free :data:`DEFAULT_FREE_LOOP`, ``steps`` default 150,
     ``learning_rate`` 0.05, ``n_starts`` 4; about 1.5 minutes of compilation, then about 1.6 s
     per step on a 2-core CPU (the built-in result: ``wall_tune_s`` in its JSON).
-    The start point is :func:`paper_start` (the printed CLOC; M = N = 8); the loops are
-    built by :func:`paper_cloc_builder` (kp set for 50, 100 and 200 Hz bandwidth).
+    The start point is :func:`paper_start` (the printed CLOC; M = N = 8) or what ``start`` says;
+    the loops are built by :func:`paper_cloc_builder` (kp set for 50, 100 and 200 Hz bandwidth).
 
     Parameters
     ----------
@@ -345,6 +359,14 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
         maximum. The DF stage always does so, against the printed CLOC's DF values.
     callback : callable, optional
         ``callback(step, steps, best_loss)`` after every chunk (as in :func:`cloc_jax.tune_loop`).
+    start : str or mapping
+        Where the descent starts (the trust bounds and the relative terms' references stay those
+        of the printed CLOC): ``"printed"`` (default), the printed CLOC; ``"stable"`` (simulated
+        stage), the printed CLOC with kappa lowered by :func:`cloc_jax.paper.starts.stable_start`
+        until every bandwidth's base linear loop has its poles left of the stability term's
+        margin (the printed 50 Hz loop is unstable and chatters, and the simulated objective is
+        not smooth there); a mapping, start values for some free parameters (the others
+        printed), each inside its trust bounds (e.g. a DF-stage result's ``params``).
     objective_kw : mapping, optional
         Keyword arguments of :func:`paper_df_objective` (``"df"``) or :func:`paper_objective`
         (``"simulated"``). ``track_fraction`` (default 0.05, the tracking frequency as a
@@ -379,7 +401,7 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     t0 = time.perf_counter()
     prob = paper_tuning_problem(stage, steps=steps, learning_rate=learning_rate, free=free, kappa=kappa,
                                 weights=weights, pm_target_deg=pm_target_deg, trust_factor=trust_factor,
-                                relative=relative, objective_kw=objective_kw, measure_printed=measure)
+                                relative=relative, objective_kw=objective_kw, measure_printed=measure, start=start)
     builder, obj, specs, fixed = prob["builder"], prob["objective"], prob["specs"], prob["fixed"]
     steps, learning_rate = prob["steps"], prob["learning_rate"]
     for k, v in prob["tune_kw"].items():
@@ -405,6 +427,45 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
         out["wall_measure_s"] = time.perf_counter() - t3 + out.get("wall_measure_printed_s", 0.0)
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def _check_start(start, stage, specs, free) -> None:
+    """:func:`paper_tuning_problem`'s ``start`` argument: a clear error before anything runs."""
+    if isinstance(start, str):
+        if start not in ("printed", "stable"):
+            raise ValueError(f"start must be 'printed', 'stable' or a mapping of start values, got {start!r}")
+        if start == "stable" and stage != "simulated":
+            raise ValueError(f"start='stable' applies to the simulated stage (its stability margin), got stage={stage!r}")
+        if start == "stable" and "kappa" not in free:
+            raise ValueError("start='stable' lowers kappa, which must then be free: add 'kappa' to free")
+        return
+    if not isinstance(start, Mapping):
+        raise TypeError(f"start must be 'printed', 'stable' or a mapping of start values, got {type(start).__name__}")
+    for n, v in start.items():
+        if n not in free:
+            raise ValueError(f"start: {n!r} is not a free parameter (free: {list(free)})")
+        lo, hi = specs[n].lower, specs[n].upper
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"start[{n!r}] must be a number, got {v!r}") from None
+        if not math.isfinite(x) or (lo is not None and x <= lo) or (hi is not None and x >= hi):
+            raise ValueError(f"start[{n!r}] must lie inside its trust bounds ({lo}, {hi}), got {v!r}")
+
+
+def _start_values(start, stage, builder, obj, specs, free) -> dict:
+    """The start point of :func:`paper_tuning_problem` (its checked ``start`` argument), name -> float."""
+    from .starts import stable_start
+
+    printed = {n: float(sp.start) for n, sp in specs.items()}
+    if isinstance(start, str):
+        if start == "printed":
+            return printed
+        margin = max((float(t.margin) for t in obj.terms if isinstance(t, StabilityTerm)), default=0.0)
+        k = specs["kappa"]
+        lower = k.start / 2 if k.lower is None or k.lower <= 0 else k.lower
+        return stable_start(builder, printed, margin=max(margin, 0.0), lower=float(lower))
+    return {**printed, **{n: float(v) for n, v in start.items()}}
 
 
 def _term_settings(t) -> dict:

@@ -1,0 +1,114 @@
+"""The simulated stage's stable start (cloc_jax.paper.starts) against python-control's closed-loop poles."""
+
+import math
+
+import control
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cloc_jax as cj
+from cloc_jax.paper.design import paper_start
+from cloc_jax.paper.starts import stable_start
+from cloc_jax.paper.tuning import paper_cloc_builder, paper_tuning_problem
+
+MARGIN = 2 * math.pi * 2.0  # the paper objective's stability margin (stability_margin_hz = 2)
+BUILD = paper_cloc_builder()
+
+
+def control_abscissa(params) -> dict:
+    """Rightmost closed-loop pole of each bandwidth's base linear loop, by python-control (an independent
+    computation: the controller's base linear system and the plant converted, closed with feedback)."""
+    out = {}
+    for k, lp in BUILD(params).items():
+        C = cj.to_control(lp, which="controller", bls=True)
+        P = cj.to_control(lp.plant)
+        out[k] = float(np.max(control.feedback(C * P, 1).poles().real))
+    return out
+
+
+@pytest.fixture(scope="module")
+def stable():
+    p = paper_start()
+    return p, stable_start(BUILD, p, margin=MARGIN, lower=p["kappa"] / math.exp(1.2), tol=1e-5)
+
+
+def test_the_printed_cloc_is_unstable_at_50_hz_and_the_stable_start_only_lowers_kappa(stable):
+    printed, s = stable
+    ab = control_abscissa(printed)
+    assert ab["50"] > 10.0 and ab["100"] < 0 and ab["200"] < 0  # +21.6, -16.1, -62.6 rad/s
+    assert {k: v for k, v in s.items() if k != "kappa"} == {k: v for k, v in printed.items() if k != "kappa"}
+    assert printed["kappa"] / math.exp(1.2) < s["kappa"] < printed["kappa"]
+
+
+def test_the_stable_start_is_the_largest_kappa_with_every_pole_left_of_the_margin(stable):
+    _, s = stable
+    at = control_abscissa(s)
+    assert max(at.values()) <= -MARGIN + 1e-6 * MARGIN, at
+    above = control_abscissa({**s, "kappa": s["kappa"] * (1 + 5e-5)})
+    assert max(above.values()) > -MARGIN, above  # a larger kappa violates the margin: the largest one
+
+
+def test_a_start_that_already_meets_the_margin_is_returned_unchanged():
+    p = {**paper_start(), "kappa": 0.8}
+    assert max(control_abscissa(p).values()) < -MARGIN
+    assert stable_start(BUILD, p, margin=MARGIN, lower=0.5) == p
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(margin=1e4, lower=0.5), r"no kappa in \(0.5, 1.6.*\] makes every base linear loop.*-10000 rad/s"),
+    (dict(margin=-1.0, lower=0.5), r"margin must be a finite number >= 0"),
+    (dict(margin=MARGIN, lower=2.0), r"lower must be in \(0, start\['kappa'\]"),
+    (dict(margin=MARGIN, lower=0.0), r"lower must be in \(0, start\['kappa'\]"),
+])
+def test_stable_start_refuses_what_it_cannot_do(kw, match):
+    with pytest.raises(ValueError, match=match):
+        stable_start(BUILD, paper_start(), n_grid=4, **kw)
+
+
+@pytest.mark.parametrize("kw, err, match", [
+    (dict(start="warm"), ValueError, r"start must be 'printed', 'stable' or a mapping"),
+    (dict(start=3.0), TypeError, r"start must be 'printed', 'stable' or a mapping"),
+    (dict(start="stable", stage="df"), ValueError, r"start='stable' applies to the simulated stage"),
+    (dict(start="stable", free=("zeta", "eta")), ValueError, r"add 'kappa' to free"),
+    (dict(start={"omega_f": 1e4}), ValueError, r"start: 'omega_f' is not a free parameter"),
+    (dict(start={"kappa": 10.0}), ValueError, r"start\['kappa'\] must lie inside its trust bounds \(0.48"),
+    (dict(start={"zeta": "x"}), ValueError, r"start\['zeta'\] must be a number"),
+])
+def test_the_tuning_problem_names_a_bad_start_before_it_runs_anything(kw, err, match):
+    kw = {"stage": "simulated", **kw}
+    with pytest.raises(err, match=match):
+        paper_tuning_problem(**kw)
+
+
+def test_at_the_stable_start_the_50_hz_tracking_gradient_is_a_derivative(stable):
+    """The printed 50 Hz loop (unstable base linear loop) tracks 1 Hz with ~100 resets a period: its
+    tracking error is not smooth there, and its reverse-mode gradient is no derivative (central
+    differences 34-38 % away at every h from 1e-4 to 1e-6, measured). At the stable start it resets
+    twice a period: central differences agree to 2e-5 - 2e-4 and forward mode to 8e-6 (measured;
+    1e-12 - 2e-8 at nearby points)."""
+    printed, s = stable
+    term = cj.TrackingTerm({"50": (1.0,)}, loops=("50",), steps_per_period=800, n_periods=3)
+    obj = cj.LoopObjective((term,)).prepared(BUILD(printed))
+
+    def f(p):
+        return obj.values(p, BUILD(p))["tracking"]
+
+    value, rev = jax.jit(f), jax.jit(jax.grad(f))
+
+    def fd_rel(p0, k, h=1e-5):
+        p = {n: jnp.asarray(v) for n, v in p0.items()}
+        d = h * p0[k]
+        fd = (float(value({**p, k: jnp.asarray(p0[k] + d)})) - float(value({**p, k: jnp.asarray(p0[k] - d)}))) / (2 * d)
+        g = float(rev(p)[k])
+        return abs(fd - g) / abs(g)
+
+    for k in ("kappa", "zeta"):
+        assert fd_rel(s, k) < 1e-3, k
+        assert fd_rel(printed, k) > 0.05, k  # the reason for the stable start (if it stops holding, say why)
+    p = {n: jnp.asarray(v) for n, v in s.items()}
+    gr, gf = rev(p), jax.jit(jax.jacfwd(f))(p)
+    a = np.array([float(gr[k]) for k in sorted(gr)])
+    b = np.array([float(gf[k]) for k in sorted(gr)])
+    assert np.max(np.abs(a - b)) < 1e-4 * np.max(np.abs(a))
