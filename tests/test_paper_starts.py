@@ -72,7 +72,8 @@ def test_stable_start_refuses_what_it_cannot_do(kw, match):
     (dict(start=3.0), TypeError, r"start must be 'printed', 'stable' or a mapping"),
     (dict(start="stable", stage="df"), ValueError, r"start='stable' applies to the simulated stage"),
     (dict(start="stable", free=("zeta", "eta")), ValueError, r"add 'kappa' to free"),
-    (dict(start={"omega_f": 1e4}), ValueError, r"start: 'omega_f' is not a free parameter"),
+    (dict(start={"omega_f": 1e4}), ValueError, r"start\['omega_f'\] = 10000.0, but omega_f is held at .* add 'omega_f' to free"),
+    (dict(start={"kp": 1.0}), ValueError, r"start: unknown parameter 'kp'"),
     (dict(start={"kappa": 10.0}), ValueError, r"start\['kappa'\] must lie inside its trust bounds \(0.48"),
     (dict(start={"zeta": "x"}), ValueError, r"start\['zeta'\] must be a number"),
 ])
@@ -112,3 +113,17 @@ def test_at_the_stable_start_the_50_hz_tracking_gradient_is_a_derivative(stable)
     a = np.array([float(gr[k]) for k in sorted(gr)])
     b = np.array([float(gf[k]) for k in sorted(gr)])
     assert np.max(np.abs(a - b)) < 1e-4 * np.max(np.abs(a))
+
+
+def test_a_whole_result_can_be_the_start_and_only_its_free_values_move_the_start():
+    """A DF-stage result names every parameter: the simulated stage takes its free values and accepts the
+    held ones (omega_f, omega_l: the printed values) without running anything else twice."""
+    printed = paper_start()
+    result = {**printed, "kappa": 1.1, "omega_d": printed["omega_d"] * 1.2, "omega_t": printed["omega_t"]}
+    pr = paper_tuning_problem(stage="df", start=result, steps=1)
+    got = {n: sp.start for n, sp in pr["specs"].items()}
+    assert got == {**printed, "kappa": 1.1, "omega_d": printed["omega_d"] * 1.2}
+    assert pr["out"]["start_from"] == "given"
+    for n, sp in pr["specs"].items():  # the trust bounds stay the printed CLOC's
+        if n not in ("gamma", "zeta", "eta"):
+            assert sp.lower == pytest.approx(printed[n] / math.exp(1.2), rel=1e-12)

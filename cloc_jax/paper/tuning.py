@@ -366,7 +366,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
         until every bandwidth's base linear loop has its poles left of the stability term's
         margin (the printed 50 Hz loop is unstable and chatters, and the simulated objective is
         not smooth there); a mapping, start values for some free parameters (the others
-        printed), each inside its trust bounds (e.g. a DF-stage result's ``params``).
+        printed), each inside its trust bounds; held parameters may be named at their held
+        value only, so a whole result's ``params`` (e.g. the DF stage's) can be passed.
     objective_kw : mapping, optional
         Keyword arguments of :func:`paper_df_objective` (``"df"``) or :func:`paper_objective`
         (``"simulated"``). ``track_fraction`` (default 0.05, the tracking frequency as a
@@ -442,13 +443,18 @@ def _check_start(start, stage, specs, free) -> None:
     if not isinstance(start, Mapping):
         raise TypeError(f"start must be 'printed', 'stable' or a mapping of start values, got {type(start).__name__}")
     for n, v in start.items():
-        if n not in free:
-            raise ValueError(f"start: {n!r} is not a free parameter (free: {list(free)})")
-        lo, hi = specs[n].lower, specs[n].upper
+        if n not in specs:
+            raise ValueError(f"start: unknown parameter {n!r}; allowed {list(specs)}")
         try:
             x = float(v)
         except (TypeError, ValueError):
             raise ValueError(f"start[{n!r}] must be a number, got {v!r}") from None
+        if n not in free:  # a held parameter may be named (a whole result's params) at its held value only
+            if not math.isclose(x, float(specs[n].start), rel_tol=1e-12, abs_tol=0.0):
+                raise ValueError(f"start[{n!r}] = {v!r}, but {n} is held at {specs[n].start!r} in this stage: "
+                                 f"add {n!r} to free to start it elsewhere")
+            continue
+        lo, hi = specs[n].lower, specs[n].upper
         if not math.isfinite(x) or (lo is not None and x <= lo) or (hi is not None and x >= hi):
             raise ValueError(f"start[{n!r}] must lie inside its trust bounds ({lo}, {hi}), got {v!r}")
 
@@ -465,7 +471,7 @@ def _start_values(start, stage, builder, obj, specs, free) -> dict:
         k = specs["kappa"]
         lower = k.start / 2 if k.lower is None or k.lower <= 0 else k.lower
         return stable_start(builder, printed, margin=max(margin, 0.0), lower=float(lower))
-    return {**printed, **{n: float(v) for n, v in start.items()}}
+    return {**printed, **{n: float(v) for n, v in start.items() if n in free}}
 
 
 def _term_settings(t) -> dict:
