@@ -9,7 +9,7 @@ reverse- and forward-mode gradients of the tracking term disagree by 3-8 % (two 
 round differently and follow different reset sequences). The simulated stage can therefore start
 from :func:`stable_start`: the printed CLOC with kappa (the lead's corner shift, which moves the
 base linear loop's poles most) lowered, by bisection on the exact eigenvalues of the base linear
-closed loops (:func:`cloc_jax.closed_loop`), to the largest value for which every bandwidth's
+closed loops (:meth:`cloc_jax.StabilityTerm.abscissa`), to the largest value for which every bandwidth's
 poles lie left of the objective's stability margin. The trust bounds and the references of the
 relative terms stay those of the printed CLOC.
 """
@@ -21,16 +21,17 @@ from collections.abc import Callable, Mapping
 import jax.numpy as jnp
 import numpy as np
 
-from .._closed_loop import closed_loop
 from .._tune_objective import as_loop_dict
+from .._tune_terms import StabilityTerm
 
 __all__ = ["bls_abscissa", "stable_start"]
 
 
 def bls_abscissa(builder: Callable, params: Mapping) -> dict:
-    """``{loop name: max Re eig(A)}`` of each base linear closed loop of ``builder(params)``, rad/s (numpy)."""
+    """``{loop name: max Re eig(A)}`` of each base linear closed loop of ``builder(params)``, rad/s: the
+    abscissas of :meth:`cloc_jax.StabilityTerm.abscissa`, the stability term's own computation."""
     loops = as_loop_dict(builder({k: jnp.asarray(v) for k, v in params.items()}))
-    return {k: float(np.max(np.linalg.eigvals(np.asarray(closed_loop(lp).A)).real)) for k, lp in loops.items()}
+    return {k: float(a) for k, a in StabilityTerm().abscissa(loops).items()}
 
 
 def stable_start(builder: Callable, start: Mapping, *, margin: float, lower: float, name: str = "kappa",

@@ -292,7 +292,7 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
             okw.setdefault("step_reference", pid_step_overshoot(bws, okw.get("step_ms_at_100hz", 30.0)))
         obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
         tune_kw.update(chunk=10, n_starts=4, spread=0.15)
-    point = _start_values(start, stage, builder, obj, specs, free)
+    point = _start_values(start, builder, obj, specs, free)
     out["start_from"] = start if isinstance(start, str) else "given"
     specs = {n: Param(point[n], sp.lower, sp.upper) for n, sp in specs.items()}
     return dict(builder=builder, objective=obj, specs=specs, fixed=fixed, steps=steps, learning_rate=learning_rate,
@@ -459,7 +459,7 @@ def _check_start(start, stage, specs, free) -> None:
             raise ValueError(f"start[{n!r}] must lie inside its trust bounds ({lo}, {hi}), got {v!r}")
 
 
-def _start_values(start, stage, builder, obj, specs, free) -> dict:
+def _start_values(start, builder, obj, specs, free) -> dict:
     """The start point of :func:`paper_tuning_problem` (its checked ``start`` argument), name -> float."""
     from .starts import stable_start
 
@@ -467,10 +467,11 @@ def _start_values(start, stage, builder, obj, specs, free) -> dict:
     if isinstance(start, str):
         if start == "printed":
             return printed
-        margin = max((float(t.margin) for t in obj.terms if isinstance(t, StabilityTerm)), default=0.0)
+        # the strictest stability margin of the objective (none, or a negative one: stable only)
+        margin = max([0.0, *(float(t.margin) for t in obj.terms if isinstance(t, StabilityTerm))])
         k = specs["kappa"]
         lower = k.start / 2 if k.lower is None or k.lower <= 0 else k.lower
-        return stable_start(builder, printed, margin=max(margin, 0.0), lower=float(lower))
+        return stable_start(builder, printed, margin=margin, lower=float(lower))
     return {**printed, **{n: float(v) for n, v in start.items() if n in free}}
 
 
