@@ -294,13 +294,18 @@ def _build_chunk_cached(loss, mask: tuple, steps: int, chunk: int, opt_key, valu
                              f"shapes {jnp.shape(lval)} and {jnp.shape(g)}")
         return lval, g, (out[2] if len(out) == 3 else {})
 
+    # jitted so that the shapes below and the branch share one trace of the value-and-gradient (an
+    # unjitted function is traced once by eval_shape and again by lax.cond: 6.5 s each on the
+    # paper's three-bandwidth simulated objective)
+    traced = jax.jit(with_aux)
+
     def body(carry, i):
         step, U, st, best_l, best_U, alive = carry
         active = step < steps
         # an inactive step (a partial last chunk, or evaluate()'s steps after its first) skips the loss: the
         # predicate is one unbatched scalar, so this is a branch, not a select
-        shapes = jax.eval_shape(with_aux, U, step)
-        lval, g, aux = jax.lax.cond(active | (i == 0), with_aux,
+        shapes = jax.eval_shape(traced, U, step)
+        lval, g, aux = jax.lax.cond(active | (i == 0), traced,
                                     lambda U, step: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                                            shapes), U, step)
         ok = jnp.isfinite(lval) & jnp.all(jnp.isfinite(g), axis=1)

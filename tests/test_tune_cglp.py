@@ -190,6 +190,25 @@ def test_batched_value_and_grad_gives_the_vmapped_trajectory():
         minimize(None, U0, mask, value_and_grad=lambda U: (jnp.sum(U), U), **kw)
 
 
+def test_a_run_traces_its_value_and_gradient_once():
+    # trace time is compile time: on the paper's simulated objective one trace takes seconds, so the
+    # chunk's skipped-step branch must not trace the objective a second time to learn its shapes
+    traces = []
+
+    def value_and_grad(U, step):
+        traces.append(step)
+        val = jnp.sum((U - 0.25) ** 2, axis=1) + 0.0 * step
+        return val, 2.0 * (U - 0.25)
+
+    U0 = np.array([[1.0, -1.0], [0.5, 0.0]])
+    kw = dict(steps=23, chunk=10, learning_rate=0.05)  # three chunks, the last one partial
+    st = minimize(None, U0, np.ones(2), value_and_grad=value_and_grad, **kw)
+    assert st.step == 23 and np.all(np.abs(st.U - 0.25) < np.abs(U0 - 0.25))
+    assert len(traces) == 1, f"value_and_grad traced {len(traces)} times"
+    minimize(None, U0 + 0.125, np.ones(2), value_and_grad=value_and_grad, **kw)  # the same program
+    assert len(traces) == 1
+
+
 def test_evaluate_reads_loss_and_aux_at_the_schedules_end_by_the_runs_own_chunk():
     """engine.evaluate: the loss and aux of a (U, step) value_and_grad at optimizer step ``steps``
     (a schedule inside the loss ends there), by the compiled chunk of the run; a partial last chunk
