@@ -87,8 +87,8 @@ def test_at_the_stable_start_the_50_hz_tracking_gradient_is_a_derivative(stable)
     """The printed 50 Hz loop (unstable base linear loop) tracks 1 Hz with ~100 resets a period: its
     tracking error is not smooth there, and its reverse-mode gradient is no derivative (central
     differences 34-38 % away at every h from 1e-4 to 1e-6, measured). At the stable start it resets
-    twice a period: central differences agree to 2e-5 - 2e-4 and forward mode to 8e-6 (measured;
-    1e-12 - 2e-8 at nearby points)."""
+    twice a period: central differences agree to 2e-5 - 2e-4 (measured). One compiled program (value
+    and gradient) serves the differences too; forward against reverse mode is test_tune_anneal's."""
     printed, s = stable
     term = cj.TrackingTerm({"50": (1.0,)}, loops=("50",), steps_per_period=800, n_periods=3)
     obj = cj.LoopObjective((term,)).prepared(BUILD(printed))
@@ -96,23 +96,18 @@ def test_at_the_stable_start_the_50_hz_tracking_gradient_is_a_derivative(stable)
     def f(p):
         return obj.values(p, BUILD(p))["tracking"]
 
-    value, rev = jax.jit(f), jax.jit(jax.grad(f))
+    vg = jax.jit(jax.value_and_grad(f))
 
     def fd_rel(p0, k, h=1e-5):
         p = {n: jnp.asarray(v) for n, v in p0.items()}
         d = h * p0[k]
-        fd = (float(value({**p, k: jnp.asarray(p0[k] + d)})) - float(value({**p, k: jnp.asarray(p0[k] - d)}))) / (2 * d)
-        g = float(rev(p)[k])
-        return abs(fd - g) / abs(g)
+        hi, lo = (float(vg({**p, k: jnp.asarray(p0[k] + sd)})[0]) for sd in (d, -d))
+        g = float(vg(p)[1][k])
+        return abs((hi - lo) / (2 * d) - g) / abs(g)
 
     for k in ("kappa", "zeta"):
         assert fd_rel(s, k) < 1e-3, k
         assert fd_rel(printed, k) > 0.05, k  # the reason for the stable start (if it stops holding, say why)
-    p = {n: jnp.asarray(v) for n, v in s.items()}
-    gr, gf = rev(p), jax.jit(jax.jacfwd(f))(p)
-    a = np.array([float(gr[k]) for k in sorted(gr)])
-    b = np.array([float(gf[k]) for k in sorted(gr)])
-    assert np.max(np.abs(a - b)) < 1e-4 * np.max(np.abs(a))
 
 
 def test_a_whole_result_can_be_the_start_and_only_its_free_values_move_the_start():
