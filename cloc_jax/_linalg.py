@@ -16,14 +16,25 @@ first-order reset element, is the one division without loops), written with
 elementwise operations only: ``vmap`` batches it into vector arithmetic and ``grad``
 differentiates it. Accuracy is that of LAPACK's ``getrf``/``getrs`` (the same algorithm);
 checked against ``numpy.linalg.solve`` in ``tests/test_linalg.py``.
+
+:func:`spectral_abscissas` (``max Re eig`` of several matrices, the base linear loops' stability
+margin of :class:`cloc_jax.StabilityTerm`) has no plain-jnp eigenvalue solver to fall back on, so
+it keeps the hazard to one LAPACK call at a time: one batched ``eigvals`` per matrix shape, the calls
+chained by data dependencies (``lax.optimization_barrier``), and a derivative without LAPACK (the
+simple eigenvalue's ``u^H dA v / u^H v``, its eigenvectors by inverse iteration with :func:`solve`).
+``jnp.linalg.eigvals`` differentiates through ``eig`` and a complex ``solve``: a batched tuning
+program held one ``eig`` per loop and their solves, and with 8 starts of the paper's three loops it
+never finished (session 18: threads parked in ``ParallelBatchMap`` of ``lapack_dgeev_ffi`` and
+``lapack_zgetrf_ffi``).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["solve"]
+__all__ = ["solve", "spectral_abscissas"]
 
 
 def solve(a, b):
@@ -86,3 +97,80 @@ def solve(a, b):
 
     x = lax.fori_loop(0, n, back, jnp.zeros_like(y))
     return x[..., 0] if vec else x
+
+
+_INVERSE_ITERATIONS = 2
+
+
+def _eigvector(A, lam):
+    """A unit eigenvector of ``A`` (complex, ``(n, n)``) for its simple eigenvalue ``lam``: inverse
+    iteration, :data:`_INVERSE_ITERATIONS` solves with ``A - lam I``. ``lam`` from LAPACK is within
+    rounding of the eigenvalue, so the solve is near singular by design and each step multiplies the
+    other eigen-directions down by ~``|lam error| / gap`` (elimination with pivoting stays accurate in
+    the direction that matters, the classical argument for inverse iteration)."""
+    n = A.shape[-1]
+    # a shift off lam by a rounding-sized amount keeps an exactly singular pivot away
+    shift = lam + 1e-14 * (1.0 + jnp.abs(lam))
+    Ms = A - shift * jnp.eye(n, dtype=A.dtype)
+    x = jnp.ones((n,), A.dtype) / jnp.sqrt(n)
+    for _ in range(_INVERSE_ITERATIONS):
+        x = solve(Ms, x)
+        x = x / jnp.linalg.norm(x)
+    return x
+
+
+@jax.custom_jvp
+def _abscissa(A):
+    """``max Re eig(A)`` of one real square matrix, one LAPACK ``eigvals`` (vmapped: one batched call)."""
+    return jnp.max(jnp.real(jnp.linalg.eigvals(A)))
+
+
+@_abscissa.defjvp
+def _abscissa_jvp(primals, tangents):
+    (A,), (dA,) = primals, tangents
+    ev = jnp.linalg.eigvals(jax.lax.stop_gradient(A))
+    i = jnp.argmax(jnp.real(ev))
+    lam = ev[i]
+    Ac = A.astype(ev.dtype)
+    v = _eigvector(Ac, lam)  # right: A v = lam v
+    u = _eigvector(Ac.conj().T, jnp.conj(lam))  # left: u^H A = lam u^H
+    dlam = jnp.vdot(u, dA.astype(ev.dtype) @ v) / jnp.vdot(u, v)  # simple eigenvalue: u^H dA v / u^H v
+    return jnp.real(lam), jnp.real(dlam)
+
+
+def spectral_abscissas(matrices):
+    """``[max Re eig(A) for A in matrices]`` (real square matrices; batch dimensions allowed under
+    ``vmap``), differentiable where the rightmost eigenvalue is simple (module docstring).
+
+    The matrices of one shape go through one batched LAPACK ``eigvals``; the calls of different shapes
+    run one after the other (each takes its input through a ``lax.optimization_barrier`` with the
+    previous call's result), and the derivative uses no LAPACK: at no time do two batched LAPACK calls
+    of this function wait on XLA's intra-op pool together.
+
+    Parameters
+    ----------
+    matrices : sequence of array_like
+        Real square matrices ``(n_i, n_i)``.
+
+    Returns
+    -------
+    list of jax.Array
+        The spectral abscissas, in the order given.
+    """
+    mats = [jnp.asarray(A) for A in matrices]
+    for i, A in enumerate(mats):
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"spectral_abscissas: matrices[{i}] must be square, got shape {A.shape}")
+    groups: dict = {}
+    for i, A in enumerate(mats):
+        groups.setdefault(A.shape, []).append(i)
+    out = [None] * len(mats)
+    prev = None
+    for idx in groups.values():
+        stack = jnp.stack([mats[i] for i in idx])
+        if prev is not None:  # after the previous call: its result is an input of this one's barrier
+            stack, _ = lax.optimization_barrier((stack, prev))
+        prev = jax.vmap(_abscissa)(stack)
+        for j, i in enumerate(idx):
+            out[i] = prev[j]
+    return out

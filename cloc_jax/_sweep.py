@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
+from ._linalg import solve
 from ._floquet import loop_matrices, orbit_multipliers, sine_orbit_multiplier
 from ._loop import Loop
 from ._references import Reference, sine
@@ -160,7 +161,8 @@ def default_settle_time(loop: Loop, tol: float = 1e-6) -> float:
 def _bls_start(loop: Loop, omega, amplitude):
     cl = closed_loop(loop)
     n = cl.n_states
-    X = jnp.linalg.solve(1j * omega * jnp.eye(n) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128))
+    # plain-jnp elimination: a batched LAPACK solve can hang XLA:CPU beside another (cloc_jax._linalg)
+    X = solve(1j * omega * jnp.eye(n) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128))
     return amplitude * jnp.imag(X)
 
 

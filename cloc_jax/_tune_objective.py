@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_loop import closed_loop
+from ._linalg import solve
 from ._loop import Loop
 from ._references import Reference
 from ._reset_timing import Smoothed, as_regularization, as_timing
@@ -109,7 +110,8 @@ def _bls_start(loop, omega, warm):
     cl = closed_loop(loop)
     k = cl.n_states
     w = jnp.where(warm, omega, 0.0)
-    xs = jnp.imag(jnp.linalg.solve(1j * w * jnp.eye(k) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128)))
+    # plain-jnp elimination, not a batched LAPACK solve beside the stability term's eigvals (cloc_jax._linalg)
+    xs = jnp.imag(solve(1j * w * jnp.eye(k) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128)))
     return jnp.where(warm, xs, 0.0)
 
 

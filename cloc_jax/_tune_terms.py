@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from ._closed_loop import closed_loop
 from ._frd import require_state_space
+from ._linalg import spectral_abscissas
 from ._loop import Loop
 from ._tune_cglp import _make_problem
 from ._validate import check_positive
@@ -283,8 +284,9 @@ class StabilityTerm:
     abscissa of each loop's base linear system (the flow matrix of :func:`cloc_jax.closed_loop`):
     positive while some base linear loop has a pole right of ``-margin``.
 
-    The eigenvalue derivative is that of a simple eigenvalue (``jnp.linalg.eigvals``): defined
-    wherever the rightmost pole is simple, which holds except on a set of measure zero.
+    The eigenvalue derivative is that of a simple eigenvalue (:func:`cloc_jax._linalg.spectral_abscissas`:
+    ``u^H dA v / u^H v``): defined wherever the rightmost pole is simple, which holds except on a set
+    of measure zero.
 
     Parameters
     ----------
@@ -309,7 +311,10 @@ class StabilityTerm:
 
     def abscissa(self, loops):
         """``{name: max Re eig(A_BLS)}`` (rad/s)."""
-        return {k: jnp.max(jnp.real(jnp.linalg.eigvals(closed_loop(loops[k]).A))) for k in select_loops(loops, self.loops)}
+        names = list(select_loops(loops, self.loops))
+        # one batched LAPACK call per matrix shape, one after the other, and a derivative without
+        # LAPACK: batched eigvals of every loop side by side can hang XLA:CPU (cloc_jax._linalg)
+        return dict(zip(names, spectral_abscissas([closed_loop(loops[k]).A for k in names])))
 
     def __call__(self, p, loops):
         a = jnp.stack(list(self.abscissa(loops).values()))
