@@ -19,12 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._linalg import solve
 from ._loop import Loop
 from ._lti import LTI
 from ._pytree import pytree_dataclass, static
 from ._validate import is_concrete
 
-__all__ = ["ClosedLoop", "closed_loop"]
+__all__ = ["ClosedLoop", "closed_loop", "sine_steady_state"]
 
 SIGNALS = ("e", "v", "u_r", "u", "y", "rl")
 
@@ -91,6 +92,22 @@ def closed_loop(loop: Loop) -> ClosedLoop:
         return ClosedLoop(*(jnp.asarray(m, jnp.float64) for m in (cl.A, cl.B, cl.C, cl.D, cl.J)),
                           cl.reset_slice, cl.plant_slice)
     return _closed_loop(loop, jnp)
+
+
+def sine_steady_state(loop: Loop, omega):
+    """The base linear closed loop's state on its periodic orbit under ``r = sin(omega t)``, at ``t = 0``.
+
+    ``x' = A x + B sin(omega t)`` has the steady solution ``x(t) = Im(X e^{j omega t})`` with
+    ``X = (j omega I - A)^-1 B``, so ``x(0) = Im(X)``: the warm start of sine-tracking runs (the
+    reset loop's orbit, where the reset element resets twice a period, starts near it). The solve
+    is plain-jnp elimination (:func:`cloc_jax._linalg.solve`), not a batched LAPACK call, which can
+    hang XLA:CPU beside another (module docstring of ``cloc_jax._linalg``). ``omega`` (rad/s) may be
+    traced; vmap it for a batch. Only a stable ``A`` makes this the state the runs converge to.
+    """
+    cl = closed_loop(loop)
+    n = cl.n_states
+    X = solve(1j * omega * jnp.eye(n) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128))
+    return jnp.imag(X)
 
 
 def _add(xp, m, idx, v):

@@ -34,8 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._closed_loop import closed_loop
-from ._linalg import solve
+from ._closed_loop import closed_loop, sine_steady_state
 from ._floquet import loop_matrices, orbit_multipliers, sine_orbit_multiplier
 from ._loop import Loop
 from ._references import Reference, sine
@@ -158,20 +157,12 @@ def default_settle_time(loop: Loop, tol: float = 1e-6) -> float:
     return float(math.log(1.0 / tol) / sigma)
 
 
-def _bls_start(loop: Loop, omega, amplitude):
-    cl = closed_loop(loop)
-    n = cl.n_states
-    # plain-jnp elimination: a batched LAPACK solve can hang XLA:CPU beside another (cloc_jax._linalg)
-    X = solve(1j * omega * jnp.eye(n) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128))
-    return amplitude * jnp.imag(X)
-
-
 def _sweep_core(loop, omegas, dts, amplitude, timing, regularization, *, n_steps, spp, n_measure, n_bits,
                 warm_start, block=None):
     """One batch of frequencies (its own dt each) through :func:`cloc_jax.simulate_batch`."""
     F = omegas.shape[0]
     refs = Reference(jnp.full((F,), amplitude), omegas, jnp.zeros((F,)), None, kind="sine")
-    x0 = jax.vmap(lambda w: _bls_start(loop, w, amplitude))(omegas) if warm_start else None
+    x0 = amplitude * jax.vmap(lambda w: sine_steady_state(loop, w))(omegas) if warm_start else None
     loops = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (F,) + jnp.shape(a)), loop)
     out = simulate_batch(loops, refs, n_steps, dts, method=timing, regularization=regularization, n_bits=n_bits,
                          checkpoint=False, delay=0.0, x0=x0, stacked=True, block=block)

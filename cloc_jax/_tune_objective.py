@@ -32,8 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._closed_loop import closed_loop
-from ._linalg import solve
+from ._closed_loop import sine_steady_state
 from ._loop import Loop
 from ._references import Reference
 from ._reset_timing import Smoothed, as_regularization, as_timing
@@ -107,12 +106,7 @@ def as_loop_dict(out) -> dict:
 
 def _bls_start(loop, omega, warm):
     """The base linear loop's sinusoidal steady state under ``sin(omega t)`` (zero when not warm)."""
-    cl = closed_loop(loop)
-    k = cl.n_states
-    w = jnp.where(warm, omega, 0.0)
-    # plain-jnp elimination, not a batched LAPACK solve beside the stability term's eigvals (cloc_jax._linalg)
-    xs = jnp.imag(solve(1j * w * jnp.eye(k) - cl.A.astype(jnp.complex128), cl.B.astype(jnp.complex128)))
-    return jnp.where(warm, xs, 0.0)
+    return jnp.where(warm, sine_steady_state(loop, jnp.where(warm, omega, 0.0)), 0.0)
 
 
 def _same_structure(loops) -> bool:

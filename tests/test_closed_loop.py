@@ -86,3 +86,33 @@ def test_delay_is_not_in_the_state_space_and_grad():
 
     g = float(jax.jit(jax.grad(y_mag))(3.0))
     assert g == pytest.approx((exact(3.0 + 1e-6) - exact(3.0 - 1e-6)) / 2e-6, rel=1e-6)
+
+
+@pytest.mark.parametrize("f_hz", [1.0, 37.0, 400.0])
+def test_sine_steady_state_is_the_periodic_orbit(f_hz):
+    """``sine_steady_state`` against the exact flow: one period of ``x' = A x + B sin(w t)`` from
+    it (the augmented matrix exponential, scipy) comes back to it, and its output rows give the
+    transfer algebra's ``Im`` of ``e``'s and ``y``'s responses."""
+    import scipy.linalg
+
+    from cloc_jax._closed_loop import sine_steady_state
+
+    loop = cj.paper_example("cloc", 100.0)
+    cl = cj.closed_loop(loop)
+    A, B = np.asarray(cl.A), np.asarray(cl.B)
+    n = A.shape[0]
+    w = 2 * np.pi * f_hz
+    x0 = np.asarray(jax.jit(sine_steady_state)(loop, w))
+    # [x; s; c]' = [[A, B, 0], [0, 0, w], [0, -w, 0]] [x; s; c] with s = sin(w t), c = cos(w t)
+    M = np.zeros((n + 2, n + 2))
+    M[:n, :n], M[:n, n] = A, B
+    M[n, n + 1], M[n + 1, n] = w, -w
+    z = scipy.linalg.expm(M * (2 * np.pi / w)) @ np.concatenate([x0, [0.0, 1.0]])
+    # the reference's own accuracy: 7e-8 relative at 1 Hz (|eig A| from 62 to 3e8 rad/s, the
+    # solve's condition number 1e13; the orbit from numpy's LAPACK solve misses by the same)
+    assert np.max(np.abs(z[:n] - x0)) <= 1e-6 * np.max(np.abs(x0))
+    # the row of e at t = 0 (r = 0): Im of e's response, the transfer algebra's 1/(1 + L)
+    expect = _expected(loop, np.array([w]))
+    for name in ("e", "y"):
+        c, _ = (np.asarray(v) for v in cl.row(name))
+        np.testing.assert_allclose(c @ x0, np.imag(expect[name][0]), rtol=1e-9, atol=1e-14)
