@@ -266,6 +266,14 @@ def test_paper_objective_record_is_json():
     assert by_name["step_pid"]["method"] == "Smoothed(temperature=1)"
     assert by_name["step_pid"]["reference"] == {"50": 0.55, "100": 0.41, "200": 0.42}
     assert by_name["step_pid"]["combine"] == "softmax"
+    # tracking_pid: only with a reference and a weight (0 by default), on the tracking term's runs
+    pid = {"50": (6e-5, 1e-3, 7e-3), "100": (2.5e-5, 2.8e-3, 1.8e-2), "200": (1e-5, 7e-3, 3.3e-2)}
+    assert "tracking_pid" not in {t.name for t in paper_objective(pid_reference=pid).terms}
+    obj = paper_objective(pid_reference=pid, weights={"tracking_pid": 3.0})
+    by_name = {t.name: t for t in obj.terms}
+    assert by_name["tracking_pid"].weight == 3.0
+    assert by_name["tracking_pid"].freqs_hz == by_name["tracking"].freqs_hz
+    assert _term_settings(by_name["tracking_pid"])["reference"] == {k: list(v) for k, v in pid.items()}
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -319,3 +327,38 @@ def test_one_interrupt_class_and_a_custom_optimizer_resume_exactly(tmp_path):
         tune_loop(loop, obj, params, steps=2, optimizer=optax.adam)
     with pytest.raises(ValueError, match="learning_rate=0.1 sets the default optimizer"):
         tune_loop(loop, obj, params, steps=2, learning_rate=0.1, optimizer=opt)
+
+
+def test_pid_tracking_ratios_match_the_exact_sine_response():
+    """The reference of the paper objective's ``tracking_pid`` term (``|S|`` of the linear PID at the
+    tracking frequencies, from its transfer function) against ``||e||_2/||r||_2`` over one period of
+    the PID's closed loop driven from rest for 0.5 s first (the slowest closed-loop pole, ~59 rad/s,
+    has decayed to 1e-13), stepped exactly: the loop and the sine generator ``[s, c]' = w [c, -s]``
+    as one system, advanced by its matrix exponential (scipy), 400 samples a period (they agree to
+    1.3e-11 at worst, at 1 Hz for 200 Hz, where |S| is 1e-5)."""
+    import scipy.linalg
+
+    from cloc_jax.paper.design import paper_example
+    from cloc_jax.paper.objectives import pid_tracking_ratios
+
+    got = pid_tracking_ratios((1.0,), (0.05, 0.1), (50.0, 200.0))
+    for bw in (50.0, 200.0):
+        cl = cloc_jax.closed_loop(paper_example("pid", bw))
+        A, B = np.asarray(cl.A), np.asarray(cl.B)
+        ce, de = (np.asarray(v) for v in cl.row("e"))
+        n = A.shape[0]
+        for f, want in zip((1.0, 0.05 * bw, 0.1 * bw), got[f"{bw:g}"]):
+            w, h = 2 * np.pi * f, 1.0 / (400 * f)
+            M = np.zeros((n + 2, n + 2))
+            M[:n, :n], M[:n, n] = A, B
+            M[n, n + 1], M[n + 1, n] = w, -w
+            P = scipy.linalg.expm(M * h)
+            z = np.concatenate([np.zeros(n), [0.0, 1.0]])  # x = 0, r = sin(w t) = 0 at t = 0
+            for _ in range(int(np.ceil(0.5 / h / 400)) * 400):  # whole periods: r back at sin = 0
+                z = P @ z
+            ee, rr = [], []
+            for _ in range(400):
+                ee.append(ce @ z[:n] + de * z[n])
+                rr.append(z[n])
+                z = P @ z
+            assert want == pytest.approx(float(np.sqrt(np.sum(np.square(ee)) / np.sum(np.square(rr)))), rel=1e-9)

@@ -32,15 +32,15 @@ from .._tune_terms import DFTrackingTerm, PhaseMarginTerm, PhaseSlopeTerm, Stabi
 from .design import BANDWIDTHS_HZ, CROSSOVER_RAD_S, OMEGA_H, OMEGA_L, PAPER, paper_example
 
 __all__ = ["DEFAULT_WEIGHTS", "DF_WEIGHTS", "DF_PM_FLOORS_DEG", "paper_objective", "paper_df_objective",
-           "df_sensitivity", "pid_sensitivity", "pid_step_overshoot", "printed_tracking_ratios"]
+           "df_sensitivity", "pid_sensitivity", "pid_step_overshoot", "pid_tracking_ratios", "printed_tracking_ratios"]
 
 DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 2.0, "chatter": 1.0, "stability": 1.0,
-                   "phase_margin": 0.02, "chatter_depth": 0.0}
+                   "phase_margin": 0.02, "chatter_depth": 0.0, "tracking_pid": 0.0}
 DF_WEIGHTS = {"tracking_df": 10.0, "phase_margin": 1.0, "phase_margin_floor": 1.0, "phase_slope": 0.0}
 DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 
 
-def paper_objective(*, reference=None, peak_reference=None, step_reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
+def paper_objective(*, reference=None, peak_reference=None, step_reference=None, pid_reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
                     bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
                     track_hz=(1.0,), track_fractions=(0.05, 0.1), peak_fractions=(0.8, 1.0, 1.25),
                     max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None) -> LoopObjective:
@@ -64,6 +64,12 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       :func:`pid_step_overshoot`), soft maximum: every bandwidth's overshoot below the PID's
       (the mean alone let the 50 Hz loop overshoot more than the PID while the others fell);
       left out when ``step_reference`` is None;
+    - ``tracking_pid``: the ``tracking`` term's runs against ``pid_reference`` (the PID's
+      ``||e||/||r||`` there, :func:`pid_tracking_ratios`), soft maximum: the Section V claim
+      "lower low-frequency tracking error than the PID" at every loop and frequency (the
+      ``tracking`` term's soft maximum against the printed CLOC is ruled by the loops where the
+      printed CLOC is far below the PID, 100 and 200 Hz, and does not see the 50 Hz loop's ratio
+      to the PID); left out when ``pid_reference`` is None or its weight is 0 (the default);
     - ``chatter``: resets per period above ``max_resets`` and unresolved crossings in those runs,
       plus ``weights["chatter_depth"]`` times the depth of the extra crossing pairs
       (:func:`cloc_jax._tune_sim_terms.excess_lobes`: the part with a gradient; 0 by default, as
@@ -80,13 +86,17 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
     step_reference : mapping, optional
         Loop name -> overshoot fraction to beat, > 0 (:func:`pid_step_overshoot`); default None:
         no ``step_pid`` term.
+    pid_reference : mapping, optional
+        Loop name -> tuple of the PID's ratios at the tracking frequencies, > 0
+        (:func:`pid_tracking_ratios`); default None: no ``tracking_pid`` term.
     pm_target_deg : float, optional
         Phase-margin target at 100 Hz, degrees; default the PID's plus ``pm_margin_deg``.
     pm_margin_deg : float
         Added to the PID's margin for the default target; default 0.8.
     weights : mapping, optional
         Overrides of :data:`DEFAULT_WEIGHTS` (keys ``tracking, peak, step, step_pid, chatter,
-        stability, phase_margin``, and ``chatter_depth``, a factor inside the chatter term).
+        stability, phase_margin, tracking_pid``, and ``chatter_depth``, a factor inside the chatter
+        term).
     bandwidths_hz : tuple
         The loops' bandwidths (default 50, 100, 200).
     n_steps : int
@@ -133,6 +143,10 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
                      method=smooth, reference=peak_reference, combine="softmax", temperature=temperature,
                      name="peak"),
         StepTerm(t_end, weight=w["step"], n_steps=n_steps, method=smooth),
+        *([] if pid_reference is None or w["tracking_pid"] == 0 else [
+            TrackingTerm(low, loops=tuple(keys), weight=w["tracking_pid"], steps_per_period=spp,
+                         n_periods=track_periods, method=smooth, reference=dict(pid_reference), combine="softmax",
+                         temperature=temperature, name="tracking_pid")]),
         *([] if step_reference is None else [
             StepTerm(t_end, weight=w["step_pid"], n_steps=n_steps, method=smooth, reference=dict(step_reference),
                      combine="softmax", temperature=temperature, name="step_pid")]),
@@ -217,6 +231,19 @@ def pid_sensitivity(peak_fractions=(0.8, 1.0, 1.25), bandwidths_hz=BANDWIDTHS_HZ
         lp = paper_example("pid", float(b))
         w = 2 * np.pi * float(b) * np.asarray(peak_fractions, float)
         out[f"{b:g}"] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, w)))))
+    return out
+
+
+def pid_tracking_ratios(track_hz=(1.0,), track_fractions=(0.05, 0.1), bandwidths_hz=BANDWIDTHS_HZ):
+    """``{"50": (ratio at track_hz..., at track_fractions * bw...), ...}``: the paper's PID's
+    steady-state ``||e||_2/||r||_2`` at the frequencies of :func:`paper_objective`'s ``tracking``
+    term, the reference of its ``tracking_pid`` term. The PID is linear, so the ratio over a
+    period of steady sine tracking is ``|S(j 2 pi f)| = |1/(1 + L(j 2 pi f))|`` exactly."""
+    out = {}
+    for b in bandwidths_hz:
+        lp = paper_example("pid", float(b))
+        f = np.asarray(tuple(float(x) for x in track_hz) + tuple(fr * float(b) for fr in track_fractions))
+        out[f"{b:g}"] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, 2 * np.pi * f)))))
     return out
 
 

@@ -52,6 +52,7 @@ from .objectives import (
     paper_objective,
     pid_sensitivity,
     pid_step_overshoot,
+    pid_tracking_ratios,
     printed_tracking_ratios,
 )
 
@@ -290,6 +291,8 @@ def paper_tuning_problem(stage: str = "df", *, steps: int | None = None, learnin
                 k: okw[k] for k in ("track_hz", "track_fractions", "n_steps", "track_periods") if k in okw}))
             okw.setdefault("peak_reference", pid_sensitivity(okw.get("peak_fractions", (0.8, 1.0, 1.25)), bws))
             okw.setdefault("step_reference", pid_step_overshoot(bws, okw.get("step_ms_at_100hz", 30.0)))
+            okw.setdefault("pid_reference", pid_tracking_ratios(okw.get("track_hz", (1.0,)),
+                                                                okw.get("track_fractions", (0.05, 0.1)), bws))
         obj = paper_objective(weights=weights, pm_target_deg=pm_target_deg, **okw)
         tune_kw.update(chunk=10, n_starts=4, spread=0.15)
     point = _start_values(start, builder, obj, specs, free)
