@@ -23,6 +23,7 @@ Parameters are constrained by reparametrization (:class:`cloc_jax.Param`). The s
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 
 import jax.numpy as jnp
@@ -64,6 +65,15 @@ class LoopTuneResult:
     builder : callable
         The loop builder ``p -> Loop | dict[str, Loop]`` (for a plain ``Loop``, the internal
         builder that sets ``kp``/``gamma``); ``loops()`` calls it. Left out of the repr.
+    start_best_losses : tuple of float
+        Per start (row 0 is the start point, the others its random neighbours), the best loss it
+        reached in the part of the run that counts (with an anneal: its cold part), ``nan`` where it
+        reached none (a start that failed, or a run stopped before that part). Their spread says
+        how much the outcome depends on the start.
+    alive : tuple of bool
+        Per start, False where its loss or gradient turned NaN/inf and it was frozen.
+    best_start : int
+        The start whose best point is ``params``.
     """
 
     params: dict
@@ -77,6 +87,9 @@ class LoopTuneResult:
     status: str
     free: tuple
     builder: Callable = dataclasses.field(repr=False, default=None)
+    start_best_losses: tuple = ()
+    alive: tuple = ()
+    best_start: int = 0
 
     def loops(self) -> dict:
         return as_loop_dict(self.builder({k: jnp.asarray(v) for k, v in self.params.items()}))
@@ -84,7 +97,9 @@ class LoopTuneResult:
     def to_dict(self) -> dict:
         return dict(params=self.params, start=self.start, loss=self.loss, start_loss=self.start_loss,
                     terms=self.terms, start_terms=self.start_terms, history=list(self.history), steps=self.steps,
-                    status=self.status, free=list(self.free))
+                    status=self.status, free=list(self.free),
+                    start_best_losses=[v if math.isfinite(v) else None for v in self.start_best_losses],
+                    alive=list(self.alive), best_start=self.best_start)
 
 
 # one interrupt class for every tuner (``except cloc_jax.TuneInterrupted`` catches tune_loop's too)
@@ -215,8 +230,9 @@ def _session(loop_builder_or_loop, objective, params: Mapping, *, fixed: Sequenc
         # the parameters and terms at the best and the start point at the final temperature, by the run's own
         # compiled chunk (no other program, no eager kernels)
         (tot, aux), (tot0, aux0) = session.evaluate([u, u0])
+        per_start = tuple(float(v) if np.isfinite(v) else float("nan") for v in np.asarray(st.best_loss))
         return LoopTuneResult(aux["params"], dict(start), tot, tot0, aux["terms"], aux0["terms"], tuple(st.history),
-                              st.step, st.status, free, builder)
+                              st.step, st.status, free, builder, per_start, tuple(bool(a) for a in st.alive), i)
 
     anneal = objective.anneal
     session = TuningSession(run, None, u0, mask, spread * mask, problem, result,

@@ -307,6 +307,11 @@ def test_one_interrupt_class_and_a_custom_optimizer_resume_exactly(tmp_path):
     kw = dict(steps=10, chunk=5, n_starts=2, optimizer=opt, optimizer_name="clip-adam")
     full = tune_loop(loop, obj, params, **kw)
     assert full.loss < full.start_loss
+    # the per-start record: both alive, the result is the better start's best point
+    assert full.alive == (True, True) and len(full.start_best_losses) == 2
+    assert full.best_start == int(np.argmin(full.start_best_losses))
+    assert full.loss == pytest.approx(full.start_best_losses[full.best_start], rel=1e-12)
+    assert full.to_dict()["start_best_losses"] == list(full.start_best_losses)
     ck = tmp_path / "ck.json"
 
     def stop(step, steps, best):
@@ -321,6 +326,7 @@ def test_one_interrupt_class_and_a_custom_optimizer_resume_exactly(tmp_path):
         assert exc.result.history == full.history[:5]
     again = tune_loop(loop, obj, params, resume=ck, **kw)
     assert again.params == full.params and again.history == full.history  # bit for bit
+    assert again.start_best_losses == full.start_best_losses and again.best_start == full.best_start
     with pytest.raises(ValueError, match=r"ck\.json was written for a different tuning problem.*spread"):
         tune_loop(loop, obj, params, resume=ck, spread=0.2, **kw)
     with pytest.raises(TypeError, match="optimizer must be an optax.GradientTransformation"):
@@ -362,3 +368,22 @@ def test_pid_tracking_ratios_match_the_exact_sine_response():
                 rr.append(z[n])
                 z = P @ z
             assert want == pytest.approx(float(np.sqrt(np.sum(np.square(ee)) / np.sum(np.square(rr)))), rel=1e-9)
+
+
+def test_a_start_that_turns_nan_is_frozen_and_recorded():
+    """A start whose loss is NaN (here: the builder gives NaN below gamma = 0.28, where the second
+    start of seed 0 lies: gamma 0.264, 0.0785 below the first in the unconstrained coordinate) is
+    frozen with a warning, and the result says so: ``alive``, its best loss NaN (None in ``to_dict``), the result
+    from the live start."""
+    from cloc_jax._tune_terms import DFTrackingTerm
+
+    def builder(p):
+        return small_loop(kp=1.0, gamma=jnp.where(p["gamma"] < 0.28, jnp.nan, p["gamma"]))
+
+    obj = [DFTrackingTerm((0.05,), weight=1.0)]
+    with pytest.warns(RuntimeWarning, match="1 of 2 starts hit a NaN/inf loss"):
+        res = tune_loop(builder, obj, {"gamma": Param(0.3, -1.0, 1.0)}, steps=4, chunk=4, n_starts=2,
+                        learning_rate=0.005, spread=0.1, seed=0)
+    assert res.alive == (True, False) and res.best_start == 0
+    assert np.isfinite(res.start_best_losses[0]) and np.isnan(res.start_best_losses[1])
+    assert res.to_dict()["start_best_losses"][1] is None and res.params["gamma"] >= 0.28

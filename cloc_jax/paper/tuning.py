@@ -386,7 +386,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     dict
         JSON-able: ``stage``, ``trust_factor``; the :class:`cloc_jax.LoopTuneResult` fields
         ``params``, ``start``, ``loss``, ``start_loss``, ``terms``, ``start_terms``,
-        ``history``, ``steps``, ``status``, ``free``; ``anneal`` (the :class:`cloc_jax.Anneal`
+        ``history``, ``steps``, ``status``, ``free``, ``start_best_losses`` (None for a start that
+        reached none), ``alive``, ``best_start``; ``anneal`` (the :class:`cloc_jax.Anneal`
         schedule's fields, or None); ``bounds`` (free name -> ``[lower,
         upper]``), ``objective`` (each term's name, weight and settings), ``M``, ``N``;
         ``reference_df`` (DF stage: the printed CLOC's ``|S_1|`` per loop); wall times in s
@@ -418,6 +419,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
                   **tune_kw)
     out.update(params=r.params, start=r.start, loss=r.loss, start_loss=r.start_loss, terms=r.terms,
                start_terms=r.start_terms, history=list(r.history), steps=r.steps, status=r.status, free=list(r.free),
+               start_best_losses=[v if math.isfinite(v) else None for v in r.start_best_losses], alive=list(r.alive),
+               best_start=r.best_start,
                bounds={n: [specs[n].lower, specs[n].upper] for n in r.free},
                objective=[dict(name=t.name, weight=t.weight, **_term_settings(t)) for t in obj.terms],
                anneal=None if obj.anneal is None else dataclasses.asdict(obj.anneal),
