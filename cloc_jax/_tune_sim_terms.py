@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from ._metrics import itae
 from ._reset_timing import as_timing
-from ._tune_terms import FrequencySet, combine_values, select_loops
+from ._tune_terms import COMBINES, FrequencySet, combine_values, select_loops
 from ._validate import check_int, check_positive, is_concrete
 
 __all__ = ["ChatterTerm", "MAX_LOBES", "SimRequest", "StepTerm", "TrackingTerm", "excess_lobes", "hermite_peak",
@@ -103,8 +103,10 @@ class TrackingTerm(FrequencySet):
     from the base linear loop's sinusoidal steady state; the last period is measured.
     ``reference`` (optional, mapping loop name -> ratio or tuple of ratios per frequency):
     each value becomes ``ln(ratio / reference)``, the change against a reference design.
-    ``combine``: ``"mean"`` or ``"softmax"`` (``temperature * ln mean exp(v / temperature)``, a
-    smooth maximum: the worst loop/frequency leads).
+    ``combine``: ``"mean"``, ``"softmax"`` (``temperature * ln mean exp(v / temperature)``, a
+    smooth maximum: the worst loop/frequency leads) or ``"hinge"`` (with a ``reference``: a
+    constraint, the sum over runs of ``temperature * ln(1 + exp(v / temperature))``, what each run's
+    ``ln`` ratio exceeds 0 by; a run below its reference costs almost nothing).
 
     Parameters
     ----------
@@ -129,9 +131,10 @@ class TrackingTerm(FrequencySet):
         Loop name -> reference ratio (one number, or a tuple with one per frequency), > 0;
         each value becomes ``ln(ratio / reference)``. Default None: plain ``ln(ratio)``.
     combine : str
-        ``"mean"`` (default) or ``"softmax"`` (smooth maximum over loops and frequencies).
+        ``"mean"`` (default), ``"softmax"`` (smooth maximum over loops and frequencies) or
+        ``"hinge"`` (a constraint: every run below its ``reference``; needs one).
     temperature : float
-        Temperature of ``"softmax"``, > 0 (in units of ``ln`` ratio); default 0.05.
+        Temperature of ``"softmax"`` and ``"hinge"``, > 0 (in units of ``ln`` ratio); default 0.05.
     name : str
         Key of the term in the result's ``terms``; default ``"tracking"``.
     """
@@ -318,11 +321,12 @@ class StepTerm:
         ``overshoot / reference`` (1 = as the reference); with ``kind="itae"`` an ITAE in s^2
         > 0, the value ``ln(ITAE / reference)``. Default None: the plain values.
     combine : str
-        ``"mean"`` (default) or ``"softmax"`` over the loops (the smooth maximum of
+        ``"mean"`` (default), ``"softmax"`` over the loops (the smooth maximum of
         :class:`TrackingTerm`: the worst loop leads; with a ``reference``, every loop has to
-        beat its own).
+        beat its own) or ``"hinge"`` (a constraint, needs a ``reference``: the sum over the loops
+        of the smooth ``max(v - 1, 0)`` for overshoot ratios, ``max(v, 0)`` for ``ln`` ITAE ratios).
     temperature : float
-        Temperature of ``"softmax"``, > 0, in the values' units; default 0.05.
+        Temperature of ``"softmax"`` and ``"hinge"``, > 0, in the values' units; default 0.05.
     name : str
         Key of the term in the result's ``terms``; default ``"step"``.
     """
@@ -371,7 +375,9 @@ class StepTerm:
             else:
                 v = jax.nn.relu(hermite_peak(out["t"], out["y"], out["dy"]) - 1.0)
                 vals.append(v if refs is None else v / refs[i])
-        return combine_values(jnp.stack(vals), self.combine, self.temperature)
+        # a run as good as its reference: ln ratio 0 (ITAE), overshoot ratio 1
+        at = 1.0 if self.kind == "overshoot" else 0.0
+        return combine_values(jnp.stack(vals), self.combine, self.temperature, at)
 
     def prepared(self, loops):
         if self.kind not in ("overshoot", "itae"):
@@ -385,10 +391,12 @@ class StepTerm:
         check_int("n_steps", self.n_steps, minimum=2)
         for te in self._t_end(keys):
             check_positive("t_end", te, unit="s")
-        if self.combine not in ("mean", "softmax"):
-            raise ValueError(f"StepTerm combine must be 'mean' or 'softmax', got {self.combine!r}")
-        if self.combine == "softmax":
+        if self.combine not in COMBINES:
+            raise ValueError(f"StepTerm combine must be one of {COMBINES}, got {self.combine!r}")
+        if self.combine != "mean":
             check_positive("temperature", self.temperature)
+        if self.combine == "hinge" and self.reference is None:
+            raise ValueError("StepTerm combine='hinge' needs a reference (the value each loop has to stay below)")
         try:
             refs = self._refs(keys)
         except KeyError as exc:

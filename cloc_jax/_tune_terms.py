@@ -56,11 +56,19 @@ def select_loops(loops: Mapping[str, Loop], keys) -> list:
     return keys
 
 
-def combine_values(v, combine: str, temperature):
-    """The per-run values ``v`` as one number: their mean, or a soft maximum
-    ``T (logsumexp(v / T) - ln n)`` (-> max as ``T`` -> 0, mean + O(1/T) as ``T`` grows)."""
+COMBINES = ("mean", "softmax", "hinge")
+
+
+def combine_values(v, combine: str, temperature, at: float = 0.0):
+    """The per-run values ``v`` as one number: their mean; a soft maximum
+    ``T (logsumexp(v / T) - ln n)`` (-> max as ``T`` -> 0, mean + O(1/T) as ``T`` grows); or
+    (``"hinge"``, a constraint) the sum of smooth hinges ``T ln(1 + e^((v - at) / T))`` (-> the sum
+    of ``max(v - at, 0)`` as ``T`` -> 0): each run costs what it exceeds ``at`` by (the value of a
+    run that is as good as its reference), a run below it almost nothing (``T ln 2`` at ``at``)."""
     if combine == "softmax":
         return temperature * (jax.nn.logsumexp(v / temperature) - math.log(v.shape[0]))
+    if combine == "hinge":
+        return temperature * jnp.sum(jax.nn.softplus((v - at) / temperature))
     return jnp.mean(v)
 
 
@@ -93,10 +101,13 @@ class FrequencySet:
 
     def check_frequencies(self, loops):
         fr = self.freqs(loops)
-        if self.combine not in ("mean", "softmax"):
-            raise ValueError(f"{type(self).__name__} combine must be 'mean' or 'softmax', got {self.combine!r}")
-        if self.combine == "softmax":
+        if self.combine not in COMBINES:
+            raise ValueError(f"{type(self).__name__} combine must be one of {COMBINES}, got {self.combine!r}")
+        if self.combine != "mean":
             check_positive("temperature", self.temperature)
+        if self.combine == "hinge" and self.reference is None:
+            raise ValueError(f"{type(self).__name__} combine='hinge' needs a reference (the ratio each run has to "
+                             "stay below)")
         for f in (f for _, fs in fr for f in fs):
             check_positive("freqs_hz", f, unit="Hz")
         if self.reference is not None:
@@ -247,9 +258,10 @@ class DFTrackingTerm(FrequencySet):
         Loop name -> reference ``|S_1|`` (one number, or a tuple with one per frequency), > 0;
         each value becomes ``ln(|S_1| / reference)``. Default None: plain ``ln |S_1|``.
     combine : str
-        ``"mean"`` (default) or ``"softmax"`` (smooth maximum over loops and frequencies).
+        ``"mean"`` (default), ``"softmax"`` (smooth maximum over loops and frequencies) or
+        ``"hinge"`` (a constraint: each ``ln`` ratio below 0; needs a ``reference``).
     temperature : float
-        Temperature of ``"softmax"``, > 0; default 0.05.
+        Temperature of ``"softmax"`` and ``"hinge"``, > 0; default 0.05.
     name : str
         Key of the term in the result's ``terms``; default ``"tracking_df"``.
     """

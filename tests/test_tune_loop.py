@@ -158,6 +158,12 @@ def test_bad_input_errors():
         StepTerm(1.0, reference=-0.1).prepared(loops)
     with pytest.raises(ValueError, match="reference must be a number or a mapping"):
         StepTerm(1.0, reference="pid").prepared(loops)
+    with pytest.raises(ValueError, match="combine='hinge' needs a reference"):
+        StepTerm(1.0, combine="hinge").prepared(loops)
+    with pytest.raises(ValueError, match="combine='hinge' needs a reference"):
+        TrackingTerm((1.0,), combine="hinge").prepared(loops)
+    with pytest.raises(ValueError, match="combine must be one of"):
+        TrackingTerm((1.0,), combine="max").prepared(loops)
 
 
 def test_step_term_reference_and_softmax_against_numpy():
@@ -179,6 +185,16 @@ def test_step_term_reference_and_softmax_against_numpy():
     assert float(term.reduce(sims, None, loops)) == pytest.approx(want, rel=1e-12)
     assert float(StepTerm(1.0, reference=refs).reduce(sims, None, loops)) == pytest.approx(v.mean(), rel=1e-12)
     assert float(StepTerm(1.0).reduce(sims, None, loops)) == pytest.approx(0.4, rel=1e-12)
+    # hinge: sum over loops of T ln(1 + e^((v - 1)/T)) on the overshoot ratios (0.75 met, 1.11 not)
+    hinge = StepTerm(1.0, reference=refs, combine="hinge", temperature=T).reduce(sims, None, loops)
+    assert float(hinge) == pytest.approx(T * np.sum(np.log1p(np.exp((v - 1.0) / T))), rel=1e-12)
+    # about the excess of the loop above its reference (each run adds at most T ln 2 to max(v - 1, 0))
+    assert v[1] - 1.0 < float(hinge) < v[1] - 1.0 + 2 * T * np.log(2)
+    # the tracking terms' hinge is on ln ratios: at 0
+    from cloc_jax._tune_terms import combine_values
+    lv = np.array([-0.3, 0.2, 0.05])
+    assert float(combine_values(jnp.asarray(lv), "hinge", T)) == pytest.approx(T * np.sum(np.log1p(np.exp(lv / T))),
+                                                                                rel=1e-12)
     it = [np.trapezoid(t * np.abs(np.asarray(s["e"])), t) for s in sims]
     got = float(StepTerm(1.0, kind="itae", reference=0.01).reduce(sims, None, loops))
     assert got == pytest.approx(np.mean(np.log(np.asarray(it) / 0.01)), rel=1e-3)

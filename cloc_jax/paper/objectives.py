@@ -43,7 +43,8 @@ DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 def paper_objective(*, reference=None, peak_reference=None, step_reference=None, pid_reference=None, pm_target_deg=None, pm_margin_deg=0.8, weights=None,
                     bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
                     track_hz=(1.0,), track_fractions=(0.05, 0.1), peak_fractions=(0.8, 1.0, 1.25),
-                    max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None) -> LoopObjective:
+                    max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None,
+                    pid_combine="softmax") -> LoopObjective:
     """The simulated objective of the built-in tuned CLOC (stage ``"simulated"``): every number the
     paper's Section V claims about the CLOC, simulated at the three bandwidths.
 
@@ -115,11 +116,17 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         Soft-maximum temperature of the tracking terms (in ``ln`` ratio); default 0.05.
     anneal : Anneal, optional
         The reset-smoothing schedule (above).
+    pid_combine : str
+        How the terms against the PID (``step_pid``, ``tracking_pid``) combine their runs:
+        ``"softmax"`` (default: the worst run leads, and every improvement pays) or ``"hinge"``
+        (constraints: each run costs what it exceeds the PID's value by, nothing once below it).
 
     Returns
     -------
     LoopObjective
     """
+    if pid_combine not in ("softmax", "hinge"):
+        raise ValueError(f"pid_combine must be 'softmax' or 'hinge', got {pid_combine!r}")
     unknown = set(weights or {}) - set(DEFAULT_WEIGHTS)
     if unknown:
         raise ValueError(f"weights: unknown term(s) {sorted(unknown)}; allowed {sorted(DEFAULT_WEIGHTS)}")
@@ -145,11 +152,11 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         StepTerm(t_end, weight=w["step"], n_steps=n_steps, method=smooth),
         *([] if pid_reference is None or w["tracking_pid"] == 0 else [
             TrackingTerm(low, loops=tuple(keys), weight=w["tracking_pid"], steps_per_period=spp,
-                         n_periods=track_periods, method=smooth, reference=dict(pid_reference), combine="softmax",
+                         n_periods=track_periods, method=smooth, reference=dict(pid_reference), combine=pid_combine,
                          temperature=temperature, name="tracking_pid")]),
         *([] if step_reference is None else [
             StepTerm(t_end, weight=w["step_pid"], n_steps=n_steps, method=smooth, reference=dict(step_reference),
-                     combine="softmax", temperature=temperature, name="step_pid")]),
+                     combine=pid_combine, temperature=temperature, name="step_pid")]),
         ChatterTerm(both, loops=tuple(keys), weight=w["chatter"], steps_per_period=spp, n_periods=track_periods,
                     method=smooth, max_resets=max_resets, depth=w["chatter_depth"]),
         StabilityTerm(margin=2 * np.pi * float(stability_margin_hz), scale=2 * np.pi, weight=w["stability"]),
