@@ -1,6 +1,6 @@
 """Cost of one optimizer step of the paper's simulated tuning objective: value and value-and-gradient.
 
-    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS] [--peer]   # e.g. 50,100,200 1,4 (the defaults)
+    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS] [--peer] [--forward]   # e.g. 50,100,200 1,4
 
 The objective is ``tune_paper_cloc(stage="simulated")``'s (:func:`cloc_jax.paper.tuning.paper_tuning_problem`)
 as a function of the tuner's unconstrained coordinates (:func:`cloc_jax.loop_objective_function`),
@@ -13,6 +13,11 @@ and of :meth:`~cloc_jax.LoopObjectiveFunction.value_and_grad` (what ``tune_loop`
 rematerialized with nothing saved, so the table was a residual of the reset pass's ``lax.cond``),
 compiled in the same process and timed interleaved with the current one (five calls each), with
 the largest difference of the results.
+
+``--forward``: also the value and gradient by forward mode (one ``jax.jvp`` per parameter, the tangent
+of that parameter at every start at once, vmapped: ``P`` tangents for ``S`` starts), compiled in
+the same process and timed interleaved with reverse mode (five calls each), with the two gradients'
+largest difference per start relative to its largest component.
 """
 
 from __future__ import annotations
@@ -77,10 +82,49 @@ def _peer(fn, U, last):
           f"value and gradient {diff:.1e}", flush=True)
 
 
+def _forward(fn, U, last):
+    """Reverse against forward mode, one process, interleaved calls."""
+    T = fn.temperature(last)
+
+    def total(U):
+        vals = fn.batched_values(U, T)
+        return fn.objective.total(vals), vals
+
+    def fwd(U):
+        P = U.shape[1]
+        basis = jnp.broadcast_to(jnp.eye(P)[:, None, :], (P,) + U.shape)  # parameter i of every start
+
+        def one(dU):
+            (tot, _), (dtot, _) = jax.jvp(total, (U,), (dU,))
+            return tot, dtot
+
+        tot, dtot = jax.vmap(one, out_axes=(None, 0))(basis)
+        return tot, dtot.T
+
+    progs = {"reverse": jax.jit(lambda U: fn.value_and_grad(U, last)[:2]), "forward": jax.jit(fwd)}
+    res, times = {}, {k: [] for k in progs}
+    for k, prog in progs.items():
+        t0 = time.perf_counter()
+        res[k] = jax.block_until_ready(prog(U))
+        print(f"  {k:8s} value_and_grad: first call {time.perf_counter() - t0:6.1f} s", flush=True)
+    for _ in range(5):
+        for k, prog in progs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(prog(U))
+            times[k].append(time.perf_counter() - t0)
+    med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+    g_r, g_f = np.asarray(res["reverse"][1]), np.asarray(res["forward"][1])
+    rel = np.max(np.abs(g_r - g_f), axis=1) / np.max(np.abs(g_r), axis=1)
+    print(f"  medians: reverse {med['reverse']:.3f} s, forward {med['forward']:.3f} s "
+          f"(forward / reverse {med['forward'] / med['reverse']:.2f}x); loss difference "
+          f"{float(np.max(np.abs(np.asarray(res['reverse'][0]) - np.asarray(res['forward'][0])))):.1e}; gradients "
+          f"apart per start (relative to the largest component) {np.array2string(rel, precision=1)}", flush=True)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    peer = "--peer" in argv
-    argv = [a for a in argv if a != "--peer"]
+    peer, forward = "--peer" in argv, "--forward" in argv
+    argv = [a for a in argv if a not in ("--peer", "--forward")]
     bws = tuple(float(b) for b in (argv[0] if argv else "50,100,200").split(","))
     starts = tuple(int(s) for s in (argv[1] if len(argv) > 1 else "1,4").split(","))
     t0 = time.perf_counter()
@@ -99,6 +143,8 @@ def main(argv=None):
         print(f"S={S} value_and_grad: first call {c:6.1f} s, then {t:.3f} s", flush=True)
         if peer:
             _peer(fn, U, last)
+        if forward:
+            _forward(fn, U, last)
 
 
 if __name__ == "__main__":
