@@ -37,19 +37,24 @@ from jax import lax
 __all__ = ["solve", "spectral_abscissas"]
 
 
-def solve(a, b):
+def solve(a, b, *, zero_pivot=None):
     """Solve ``a x = b`` for a square ``a`` of static size ``n`` (batch dimensions allowed).
 
     Parameters
     ----------
     a : array_like, shape ``(..., n, n)``
     b : array_like, shape ``(..., n)`` or ``(..., n, k)``
+    zero_pivot : array_like, optional
+        A pivot that comes out exactly zero is replaced by this value (broadcast over the batch):
+        the perturbation inverse iteration needs for a matrix that is singular to working precision
+        (LAPACK's ``zlaein`` perturbs small pivots to ``eps * ||a||``); every other pivot is kept as it
+        is. Default None: a zero pivot gives inf/NaN.
 
     Returns
     -------
     jax.Array
         ``x`` with the shape of ``b`` and the common dtype; inf/NaN where ``a`` is singular
-        (as ``jnp.linalg.solve``).
+        (as ``jnp.linalg.solve``) and no ``zero_pivot`` is given.
     """
     a = jnp.asarray(a)
     b = jnp.asarray(b)
@@ -71,6 +76,13 @@ def solve(a, b):
     m = jnp.concatenate([jnp.broadcast_to(a, batch + a.shape[-2:]).astype(dtype),
                          jnp.broadcast_to(b, batch + b.shape[-2:]).astype(dtype)], axis=-1)
     rows = jnp.arange(n)
+    if zero_pivot is None:
+        floored = lambda p: p  # noqa: E731
+    else:
+        sub = jnp.broadcast_to(jnp.asarray(zero_pivot).astype(dtype), batch)
+
+        def floored(p):  # an exactly zero pivot replaced (the pivots are u's diagonal: also in back)
+            return jnp.where(p == 0, sub, p)
 
     def eliminate(j, m):  # column j: partial pivoting, then elimination below the pivot
         col = jnp.take(m, j, axis=-1)  # (..., n)
@@ -80,13 +92,13 @@ def solve(a, b):
         row_j = jnp.sum(jnp.where(is_j[:, None], m, 0), axis=-2)  # exact: one non-zero term each
         row_p = jnp.sum(jnp.where(is_p[..., :, None], m, 0), axis=-2)
         m = jnp.where(is_j[:, None], row_p[..., None, :], jnp.where(is_p[..., :, None], row_j[..., None, :], m))
-        piv = jnp.take(row_p, j, axis=-1)
+        piv = floored(jnp.take(row_p, j, axis=-1))
         f = jnp.where(rows > j, jnp.take(m, j, axis=-1) / piv[..., None], 0)  # multipliers below row j
         return m - f[..., :, None] * row_p[..., None, :]
 
     m = lax.fori_loop(0, n, eliminate, m)
     u, y = m[..., :, :n], m[..., :, n:]
-    diag = jnp.diagonal(u, axis1=-2, axis2=-1)
+    diag = floored(jnp.diagonal(u, axis1=-2, axis2=-1))
 
     def back(k, x):  # row i = n-1-k: x_i = (y_i - u_i . x) / u_ii (x_i and x_<i still zero)
         i = n - 1 - k
@@ -109,12 +121,15 @@ def _eigvector(A, lam):
     other eigen-directions down by ~``|lam error| / gap`` (elimination with pivoting stays accurate in
     the direction that matters, the classical argument for inverse iteration)."""
     n = A.shape[-1]
-    # a shift off lam by a rounding-sized amount keeps an exactly singular pivot away
+    # a shift off lam by a rounding-sized amount, and an exactly zero pivot replaced by eps ||Ms||: the
+    # elimination of a matrix singular to working precision can still meet one (it did on a paper loop
+    # whose entries reach 2e12: a NaN gradient, where LAPACK's getrf found a pivot of rounding size)
     shift = lam + 1e-14 * (1.0 + jnp.abs(lam))
     Ms = A - shift * jnp.eye(n, dtype=A.dtype)
+    tiny = jnp.finfo(jnp.float64).eps * jnp.max(jnp.abs(Ms))
     x = jnp.ones((n,), A.dtype) / jnp.sqrt(n)
     for _ in range(_INVERSE_ITERATIONS):
-        x = solve(Ms, x)
+        x = solve(Ms, x, zero_pivot=tiny)
         x = x / jnp.linalg.norm(x)
     return x
 

@@ -84,3 +84,21 @@ def test_spectral_abscissa_of_the_stiff_paper_loops_equals_the_lapack_derivative
 def test_spectral_abscissas_refuses_a_non_square_matrix():
     with pytest.raises(ValueError, match=r"matrices\[1\] must be square"):
         spectral_abscissas([np.eye(2), np.ones((2, 3))])
+
+
+def test_abscissa_derivative_where_the_inverse_iteration_meets_an_exactly_zero_pivot():
+    """The base linear 100 Hz loop of a paper-CLOC design an 8-start tuning run reached (session 19:
+    zeta 3.36, eta 7.42, gamma 0.233, omega_r 186.6, kappa 1.29, omega_d 388.5, omega_t 1069.8,
+    omega_i 70.4; entries up to 2e12): the left eigenvector's elimination met an exactly zero
+    pivot, and the stability term's gradient was NaN at a finite loss (the start was frozen). Now
+    the derivative is finite and equals central differences of numpy's eigenvalues."""
+    import os
+
+    A = np.load(os.path.join(os.path.dirname(__file__), "data", "paper_loop_zero_pivot_A.npy"))
+    D = np.random.default_rng(0).normal(size=A.shape) * np.abs(A)  # entrywise relative perturbation
+    fwd = float(jax.jacfwd(lambda t: spectral_abscissas([A + t * D])[0])(0.0))
+    rev = float(jax.grad(lambda t: spectral_abscissas([A + t * D])[0])(0.0))
+    h = 1e-7
+    fd = (np.max(np.linalg.eigvals(A + h * D).real) - np.max(np.linalg.eigvals(A - h * D).real)) / (2 * h)
+    assert np.isfinite(fwd) and rev == pytest.approx(fwd, rel=1e-10)
+    assert fwd == pytest.approx(fd, rel=1e-5)

@@ -59,3 +59,16 @@ def test_singular_gives_inf_or_nan_and_bad_shapes_raise():
         solve(np.zeros((2, 3)), np.ones(2))
     with pytest.raises(ValueError, match="rows"):
         solve(np.eye(2), np.ones(3))
+
+
+def test_zero_pivot_is_replaced_only_when_asked():
+    from cloc_jax._linalg import solve
+
+    a = jnp.array([[0.0, 1.0], [0.0, 2.0]])  # column 0 all zero: the first pivot is exactly 0
+    b = jnp.array([1.0, 1.0])
+    assert not np.all(np.isfinite(np.asarray(solve(a, b))))
+    x = np.asarray(solve(a, b, zero_pivot=1e-3))  # u = [[1e-3, 1], [0, 2]]: x = [0.5 / 1e-3, 0.5]
+    np.testing.assert_allclose(x, [500.0, 0.5], rtol=1e-15)
+    # a non-zero pivot, however small, is kept
+    a2 = jnp.array([[1e-30, 1.0], [0.0, 2.0]])
+    np.testing.assert_array_equal(np.asarray(solve(a2, b, zero_pivot=1e-3)), np.asarray(solve(a2, b)))
