@@ -77,11 +77,11 @@ def solve(a, b, *, zero_pivot=None):
                          jnp.broadcast_to(b, batch + b.shape[-2:]).astype(dtype)], axis=-1)
     rows = jnp.arange(n)
     if zero_pivot is None:
-        floored = lambda p: p  # noqa: E731
+        pivot = lambda p: p  # noqa: E731
     else:
         sub = jnp.broadcast_to(jnp.asarray(zero_pivot).astype(dtype), batch)
 
-        def floored(p):  # an exactly zero pivot replaced (the pivots are u's diagonal: also in back)
+        def pivot(p):  # an exactly zero pivot replaced (the pivots are u's diagonal: also in back)
             return jnp.where(p == 0, sub, p)
 
     def eliminate(j, m):  # column j: partial pivoting, then elimination below the pivot
@@ -92,13 +92,13 @@ def solve(a, b, *, zero_pivot=None):
         row_j = jnp.sum(jnp.where(is_j[:, None], m, 0), axis=-2)  # exact: one non-zero term each
         row_p = jnp.sum(jnp.where(is_p[..., :, None], m, 0), axis=-2)
         m = jnp.where(is_j[:, None], row_p[..., None, :], jnp.where(is_p[..., :, None], row_j[..., None, :], m))
-        piv = floored(jnp.take(row_p, j, axis=-1))
+        piv = pivot(jnp.take(row_p, j, axis=-1))
         f = jnp.where(rows > j, jnp.take(m, j, axis=-1) / piv[..., None], 0)  # multipliers below row j
         return m - f[..., :, None] * row_p[..., None, :]
 
     m = lax.fori_loop(0, n, eliminate, m)
     u, y = m[..., :, :n], m[..., :, n:]
-    diag = floored(jnp.diagonal(u, axis1=-2, axis2=-1))
+    diag = pivot(jnp.diagonal(u, axis1=-2, axis2=-1))
 
     def back(k, x):  # row i = n-1-k: x_i = (y_i - u_i . x) / u_ii (x_i and x_<i still zero)
         i = n - 1 - k

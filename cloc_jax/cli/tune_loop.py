@@ -672,7 +672,7 @@ def _result_dict(res, problem: Problem, args, wall: float, resumed_from) -> dict
     return {"params": res.params, "start": res.start, "free": list(res.free), "fixed": list(problem.fixed),
             "loss": res.loss, "start_loss": res.start_loss, "terms": terms, "history": list(res.history),
             "steps": res.steps, "status": res.status,
-            "start_best_losses": [v if math.isfinite(v) else None for v in res.start_best_losses],
+            "start_best_losses": list(res.start_best_losses),  # NaN -> null: atomic_write_json
             "alive": list(res.alive), "best_start": res.best_start,
             "settings": problem.settings, "config": problem.config,
             "config_file": str(args.config), "command": _command(args), "versions": _versions(),

@@ -62,11 +62,12 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       sensitivity peak below the PID's;
     - ``step``: mean step overshoot, ``step_ms_at_100hz * 100/bw`` ms;
     - ``step_pid``: the same runs, each loop's overshoot divided by ``step_reference`` (the PID's,
-      :func:`pid_step_overshoot`), soft maximum: every bandwidth's overshoot below the PID's
+      :func:`pid_step_overshoot`), combined by ``pid_combine`` (default the soft maximum): every
+      bandwidth's overshoot below the PID's
       (the mean alone let the 50 Hz loop overshoot more than the PID while the others fell);
       left out when ``step_reference`` is None;
     - ``tracking_pid``: the ``tracking`` term's runs against ``pid_reference`` (the PID's
-      ``||e||/||r||`` there, :func:`pid_tracking_ratios`), soft maximum: the Section V claim
+      ``||e||/||r||`` there, :func:`pid_tracking_ratios`), combined by ``pid_combine``: the Section V claim
       "lower low-frequency tracking error than the PID" at every loop and frequency (the
       ``tracking`` term's soft maximum against the printed CLOC is ruled by the loops where the
       printed CLOC is far below the PID, 100 and 200 Hz, and does not see the 50 Hz loop's ratio
@@ -231,14 +232,16 @@ def printed_tracking_ratios(loops, *, track_hz=(1.0,), track_fractions=(0.05, 0.
     return out
 
 
+def _abs_sensitivity(loop, w) -> tuple:
+    """``(|S_1(j w_i)|, ...)``, ``S_1 = 1/(1 + L_1)`` of ``loop`` at ``w`` rad/s (exact for a linear loop)."""
+    return tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(loop, w)))))
+
+
 def pid_sensitivity(peak_fractions=(0.8, 1.0, 1.25), bandwidths_hz=BANDWIDTHS_HZ):
     """``{"50": (|S(j 2 pi f)|, ...)}`` of the paper's PID at ``peak_fractions * bw`` (linear: exact)."""
-    out = {}
-    for b in bandwidths_hz:
-        lp = paper_example("pid", float(b))
-        w = 2 * np.pi * float(b) * np.asarray(peak_fractions, float)
-        out[f"{b:g}"] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, w)))))
-    return out
+    return {f"{b:g}": _abs_sensitivity(paper_example("pid", float(b)),
+                                       2 * np.pi * float(b) * np.asarray(peak_fractions, float))
+            for b in bandwidths_hz}
 
 
 def pid_tracking_ratios(track_hz=(1.0,), track_fractions=(0.05, 0.1), bandwidths_hz=BANDWIDTHS_HZ):
@@ -248,9 +251,8 @@ def pid_tracking_ratios(track_hz=(1.0,), track_fractions=(0.05, 0.1), bandwidths
     period of steady sine tracking is ``|S(j 2 pi f)| = |1/(1 + L(j 2 pi f))|`` exactly."""
     out = {}
     for b in bandwidths_hz:
-        lp = paper_example("pid", float(b))
         f = np.asarray(tuple(float(x) for x in track_hz) + tuple(fr * float(b) for fr in track_fractions))
-        out[f"{b:g}"] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, 2 * np.pi * f)))))
+        out[f"{b:g}"] = _abs_sensitivity(paper_example("pid", float(b)), 2 * np.pi * f)
     return out
 
 
@@ -284,10 +286,7 @@ def pid_step_overshoot(bandwidths_hz=BANDWIDTHS_HZ, step_ms_at_100hz=30.0, n_gri
 
 def df_sensitivity(loops, track_fractions):
     """``{"50": (|S_1(j 2 pi f)|, ...)}`` at ``f = track_fractions * bw`` (the DF reference)."""
-    out = {}
-    for k, lp in loops.items():
-        w = 2 * np.pi * float(k) * np.asarray(track_fractions, float)
-        out[k] = tuple(float(v) for v in np.abs(1.0 / (1.0 + np.asarray(open_loop_hosidf(lp, w)))))
-    return out
+    return {k: _abs_sensitivity(lp, 2 * np.pi * float(k) * np.asarray(track_fractions, float))
+            for k, lp in loops.items()}
 
 

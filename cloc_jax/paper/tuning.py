@@ -417,11 +417,8 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
     t2 = time.perf_counter()
     r = tune_loop(builder, obj, specs, fixed=fixed, steps=steps, learning_rate=learning_rate, callback=callback,
                   **tune_kw)
-    out.update(params=r.params, start=r.start, loss=r.loss, start_loss=r.start_loss, terms=r.terms,
-               start_terms=r.start_terms, history=list(r.history), steps=r.steps, status=r.status, free=list(r.free),
-               start_best_losses=[v if math.isfinite(v) else None for v in r.start_best_losses], alive=list(r.alive),
-               best_start=r.best_start,
-               bounds={n: [specs[n].lower, specs[n].upper] for n in r.free},
+    out.update(r.to_dict())  # params, start, loss, terms, history, ..., each start's best loss
+    out.update(bounds={n: [specs[n].lower, specs[n].upper] for n in r.free},
                objective=[dict(name=t.name, weight=t.weight, **_term_settings(t)) for t in obj.terms],
                anneal=None if obj.anneal is None else dataclasses.asdict(obj.anneal),
                wall_tune_s=time.perf_counter() - t2, M=PAPER["M"], N=PAPER["N"])
