@@ -121,6 +121,7 @@ from ._tune_objective import LoopObjective as LoopObjective
 from ._tune_objective import loop_objective_function as loop_objective_function
 from ._tune_params import Param as Param
 from ._tune_sim_terms import ChatterTerm as ChatterTerm
+from ._tune_sim_terms import ResetWindowTerm as ResetWindowTerm
 from ._tune_sim_terms import StepTerm as StepTerm
 from ._tune_sim_terms import TrackingTerm as TrackingTerm
 from ._tune_terms import DFTrackingTerm as DFTrackingTerm

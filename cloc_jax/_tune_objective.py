@@ -39,6 +39,7 @@ from ._reset_timing import Smoothed, as_regularization, as_timing
 from ._simulate import flow_bits, simulate_batch
 from ._tune_params import as_param, check_finite_scalar
 from ._tune_sim_terms import SimRequest
+from ._tune_window import next_half_period, split_state, zoom_start
 
 __all__ = ["Anneal", "LoopObjective", "LoopObjectiveFunction", "as_loop_dict", "loop_objective_function"]
 
@@ -124,49 +125,74 @@ def run_requests(loops_b: Mapping[str, Loop], reqs, n_bits: int, temperature, re
     ``loops_b``: loops whose leaves carry a leading start axis ``S``. Requests with one step
     count and timing kind, and loops of one structure, run as one
     :func:`cloc_jax.simulate_batch` of ``S x R`` members. ``temperature`` (traced) replaces the
-    temperature of smoothed requests when not None."""
+    temperature of smoothed requests when not None. Windows (``SimRequest.zoom``) run in a second
+    pass, from their parents' states (the parents' batches then return their states)."""
     S = int(jnp.shape(jax.tree_util.tree_leaves(next(iter(loops_b.values())))[0])[0])
     out = [None] * len(reqs)
-    groups: dict = {}
-    for i, r in enumerate(reqs):
-        groups.setdefault((r.n_steps, r.method[0]) if temperature is not None else (r.n_steps, r.method), []).append(i)
-    for key, idx in groups.items():
-        # one batch per loop structure within the group
-        by_struct: list = []
-        for i in idx:
-            for g in by_struct:
-                if _same_structure([loops_b[reqs[g[0]].loop], loops_b[reqs[i].loop]]):
-                    g.append(i)
-                    break
-            else:
-                by_struct.append([i])
-        for members in by_struct:
-            rs = [reqs[i] for i in members]
-            stacked = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0), *[loops_b[r.loop] for r in rs])
+    parents = {r.zoom[0] for r in reqs if r.zoom}
+    missing = [p for p in parents if p not in reqs]
+    if missing:
+        raise ValueError(f"a window's parent run is not among the requests: {missing[0]}")
+    for zoom_pass in (False, True):
+        groups: dict = {}
+        for i, r in enumerate(reqs):
+            if bool(r.zoom) == zoom_pass:
+                key = (r.n_steps, r.method[0]) if temperature is not None else (r.n_steps, r.method)
+                groups.setdefault(key + ((r.zoom[2],) if zoom_pass else ()), []).append(i)
+        for key, idx in groups.items():
+            # one batch per loop structure within the group
+            by_struct: list = []
+            for i in idx:
+                for g in by_struct:
+                    if _same_structure([loops_b[reqs[g[0]].loop], loops_b[reqs[i].loop]]):
+                        g.append(i)
+                        break
+                else:
+                    by_struct.append([i])
+            for members in by_struct:
+                rs = [reqs[i] for i in members]
+                stacked = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=0),
+                                                 *[loops_b[r.loop] for r in rs])
 
-            def per(field, dtype=jnp.float64):
-                return jnp.repeat(jnp.asarray([getattr(r, field) for r in rs], dtype), S)
+                def per(field, dtype=jnp.float64):
+                    return jnp.repeat(jnp.asarray([getattr(r, field) for r in rs], dtype), S)
 
-            omega, phase, dt, warm = per("omega"), per("phase"), per("dt"), per("warm", bool)
-            B = omega.shape[0]
-            refs = Reference(jnp.ones(B), omega, phase, None, kind="sine")
-            x0 = jax.vmap(_bls_start)(stacked, omega, warm)
-            kind, t0 = rs[0].method
-            if kind == "smooth":
-                timing = Smoothed(t0 if temperature is None else temperature)
-            else:
-                timing = as_timing(kind)
-            # block=1: every step on its own. The block path makes the paper's 3-bandwidth value-and-gradient
-            # (4 starts) slower: 4.8 s against 1.7-2.1 s a call in session 8 (3.64 against 2.52 s in session 7),
-            # the value no faster (python -m benchmarks.tune_step_cost 50,100,200 4; the runs of 2400 steps cross
-            # in about half of the steps, so most blocks also run step by step). Cause in reverse mode not measured
-            sim = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
-                                 n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1)
-            weight = jnp.where(sim.reset, sim.reset_weight, 0.0)
-            fields = dict(t=sim.t, e=sim.e, r=sim.r, y=sim.y, dy=sim.dy, reset=sim.reset, reset_weight=weight,
-                          n_extra=sim.n_extra, rl=sim.reset_signal)
-            for j, i in enumerate(members):
-                out[i] = {k: v[j * S:(j + 1) * S] for k, v in fields.items()}
+                omega, phase, dt, warm = per("omega"), per("phase"), per("dt"), per("warm", bool)
+                B = omega.shape[0]
+                x0, amplitude = None, jnp.ones(B)
+                if zoom_pass:
+                    starts = [zoom_start(out[reqs.index(r.zoom[0])], r) for r in rs]
+                    x0, amplitude, phase = (jnp.concatenate([s_[j] for s_ in starts], axis=0) for j in range(3))
+                refs = Reference(amplitude, omega, phase, None, kind="sine")
+                if x0 is None:
+                    x0 = jax.vmap(_bls_start)(stacked, omega, warm)
+                kind, t0 = rs[0].method
+                if kind == "smooth":
+                    timing = Smoothed(t0 if temperature is None else temperature)
+                else:
+                    timing = as_timing(kind)
+                for _ in range(rs[0].zoom[2] if zoom_pass else 0):  # fixed-point passes towards the orbit
+                    pre = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
+                                         n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1,
+                                         return_states=True)
+                    z = next_half_period(stacked, omega, dt * rs[0].n_steps, pre.states[:, -1])
+                    x0, amplitude, phase = split_state(z)
+                    refs = Reference(amplitude, omega, phase, None, kind="sine")
+                states = any(r in parents for r in rs)
+                # block=1: every step on its own. The block path makes the paper's 3-bandwidth value-and-gradient
+                # (4 starts) slower: 4.8 s against 1.7-2.1 s a call in session 8 (3.64 against 2.52 s in session 7),
+                # the value no faster (python -m benchmarks.tune_step_cost 50,100,200 4; the runs of 2400 steps cross
+                # in about half of the steps, so most blocks also run step by step). Cause in reverse mode not measured
+                sim = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
+                                     n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1,
+                                     return_states=states)
+                weight = jnp.where(sim.reset, sim.reset_weight, 0.0)
+                fields = dict(t=sim.t, e=sim.e, r=sim.r, y=sim.y, dy=sim.dy, reset=sim.reset, reset_weight=weight,
+                              n_extra=sim.n_extra, rl=sim.reset_signal)
+                if states:
+                    fields["states"] = sim.states
+                for j, i in enumerate(members):
+                    out[i] = {k: v[j * S:(j + 1) * S] for k, v in fields.items()}
     return out
 
 

@@ -13,7 +13,11 @@ the same settings).
 - :class:`StepTerm`: step overshoot ``max(y_peak - 1, 0)`` (Hermite-refined peak) or ``ln ITAE``;
 - :class:`ChatterTerm`: resets per period of steady sine tracking above the two the describing
   function assumes, and crossings the steps could not resolve: a design may not buy its numbers
-  with chattering. With :class:`cloc_jax.Smoothed` timing the reset count is the sum of the
+  with chattering.
+- :class:`ResetWindowTerm`: the same count in a short window around the first reset of the last
+  period, simulated again at a fine step from the tracking run's state there (a zoom): at low
+  frequencies the tracking runs' steps (1.25 ms at 1 Hz) hide the bursts of resets that the
+  reset-induced transient produces a few ms after the main crossing. With :class:`cloc_jax.Smoothed` timing the reset count is the sum of the
   blend weights (differentiable: a graze pair fades in); with hard resets a count.
 
 Reset timing (``method``): a :class:`cloc_jax.ResetTiming` or its shorthand; a
@@ -35,7 +39,7 @@ from ._reset_timing import as_timing
 from ._tune_terms import COMBINES, FrequencySet, combine_values, select_loops
 from ._validate import check_int, check_positive, is_concrete
 
-__all__ = ["ChatterTerm", "MAX_LOBES", "SimRequest", "StepTerm", "TrackingTerm", "excess_lobes", "hermite_peak",
+__all__ = ["ChatterTerm", "MAX_LOBES", "ResetWindowTerm", "SimRequest", "StepTerm", "TrackingTerm", "excess_lobes", "hermite_peak",
            "timing_key"]
 
 
@@ -52,7 +56,17 @@ def timing_key(method) -> tuple:
 class SimRequest(NamedTuple):
     """One simulation a term asks for: loop name, reference ``sin(omega t + phase)`` (tiny ``omega``,
     ``phase = pi/2``: a unit step), step ``dt`` (s), ``warm`` start on the base linear loop's
-    sinusoidal steady state, ``n_steps`` (static) and the reset timing ``(kind, temperature)``."""
+    sinusoidal steady state, ``n_steps`` (static) and the reset timing ``(kind, temperature)``.
+
+    ``zoom = (parent, period_steps, settle)`` (default ``()``: none) makes the run a window of
+    another request's run, ``parent`` (a :class:`SimRequest` of the same loop and ``omega``): it
+    starts at the beginning of the step before the parent's first reset in its last
+    ``period_steps`` steps (the start of that stretch when it has none), from the parent's state
+    there, with the parent's reference continued (``phase`` and ``warm`` are then ignored), and
+    runs ``n_steps`` steps of its own ``dt``. With ``settle`` > 0 that start is first improved by
+    ``settle`` fixed-point passes of the half-period map (the window, then the exact linear flow to
+    the next half period, sign flipped: :func:`cloc_jax._tune_objective.run_requests`). The
+    objective runs the windows after their parents."""
 
     loop: str
     omega: float
@@ -61,6 +75,7 @@ class SimRequest(NamedTuple):
     warm: bool
     n_steps: int
     method: tuple
+    zoom: tuple = ()
 
 
 def hermite_peak(t, y, dy):
@@ -408,4 +423,127 @@ class StepTerm:
             if not (math.isfinite(r) and r > 0):
                 raise ValueError(f"StepTerm reference must be finite and > 0 (an overshoot fraction or an "
                                  f"ITAE in s^2), got {r!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class ResetWindowTerm(FrequencySet):
+    """Resets in a fine-step window around the main reset of steady sine tracking:
+    ``relu(resets in the window - max_resets) + depth * excess lobes``, averaged over loops and
+    frequencies (linear in the count, not squared as :class:`ChatterTerm`: a burst at the window's
+    fine step holds hundreds of resets).
+
+    Why: after the main reset of a period (the zero crossing of the reset signal) the reset
+    jump excites the loop, and a few milliseconds later its transient can bring the reset signal
+    back across zero, graze it, or slide along it (a reset every step, a Zeno-like burst whose
+    count grows as the step shrinks). At low reference frequencies the tracking runs' steps
+    (``1 / (f steps_per_period)``: 1.25 ms at 1 Hz for 800 steps a period) hold the whole burst in
+    one or two steps, where the simulator acts on one crossing per step: the burst that the
+    hard-reset simulator shows at ``dt = 1e-5`` s (54 resets a period) costs such a run almost
+    nothing. This term zooms in: for each tracking run (the runs of a :class:`TrackingTerm` with the
+    same ``freqs_hz``, ``loops``, ``steps_per_period``, ``n_periods`` and ``method``, shared with it)
+    it simulates ``window`` seconds again with ``n_steps`` steps (``dt = window / n_steps``), from the
+    run's exact state at the beginning of the step before its first reset in the last period, the
+    reference continued (:class:`SimRequest` ``zoom``). The flow between resets is exact in both runs,
+    so the window is the tracking run's own trajectory, seen at the finer step. The window starts
+    with the :class:`cloc_jax.Regularization`'s memory (dwell time, running peak) empty.
+
+    The count is the sum of the reset weights (as :class:`ChatterTerm`: the blend of a
+    :class:`cloc_jax.Smoothed` reset fades a graze pair in); ``depth`` adds :func:`excess_lobes` of
+    the window (its first and last stretch taken as one lobe, as the wrap of a period: the lobes
+    beyond ``max_resets`` are the ones between extra resets), the part with a gradient. A reset
+    loop's window normally holds the main reset and, in the paper's loops, one re-crossing 2-3 ms
+    later: ``max_resets = 2`` per half period is the "at most 4 resets per period" of the paper
+    example's claims. Unresolved crossings (``n_extra``) are not counted: at 1 Hz the paper's loops
+    re-cross within microseconds of the main crossing (a wiggle of 1e-4 of the signal's peak),
+    unresolvable at any step the window affords.
+
+    Parameters
+    ----------
+    freqs_hz : sequence of float or mapping
+        As :class:`TrackingTerm` (Hz, > 0).
+    loops : tuple of str, optional
+        As :class:`TrackingTerm`.
+    weight : float
+        Weight of this term in the objective, >= 0; default 1.
+    steps_per_period, n_periods, method
+        Of the tracking runs, as :class:`TrackingTerm` (defaults 256, 3, ``"interp"``).
+    window_method : ResetTiming or str, optional
+        Reset timing of the windows; default None: ``method``. A cold :class:`cloc_jax.Smoothed`
+        still fades a crossing whose local parabola puts a graze partner within a few temperatures
+        of a step, and the re-crossings of the paper's loops are that tangent: on a tuned design
+        ``Smoothed(1e-3)`` gave the 200 Hz loop's window weights 1 + 0.0015 where the hard reset
+        (:class:`cloc_jax.Interpolated`) resets three times, as the hard-reset simulator does.
+    settle : int
+        Fixed-point passes (static, >= 0; default 0) that carry the window's start towards the
+        reset orbit: the window is simulated, the state at its end flows exactly (base linear loop,
+        no reset) to the same phase half a period later and is sign-flipped (a sine-tracking orbit
+        is half-wave symmetric), and that is the next start; the map contracts by the base linear
+        loop's decay over half a period. The tracking run's own state is off the orbit where its
+        coarse steps hid crossings of the previous half period; on the paper's tuned loops at
+        1 Hz the passes changed nothing measurable (the windows' resets fell in the same steps
+        with 0, 1 and 3 passes), so the default spares their cost. Assumes the reset signal keeps
+        its sign between the window's end and the next start (true of a period with its resets in
+        the window).
+    window : float
+        Length of the window in seconds, > 0; default 0.01 (the paper's loops' bursts lie within
+        5 ms of the main crossing at 50-200 Hz).
+    n_steps : int
+        Steps of the window (static), >= 8; default 2400 (the paper objective's runs: one step count
+        for all runs keeps the simulations to two batches).
+    max_resets : float
+        Resets in the window that cost nothing, >= 0; default 2.
+    depth : float
+        Weight (>= 0) of :func:`excess_lobes` of the window; default 1.
+    name : str
+        Key of the term in the result's ``terms``; default ``"chatter_window"``.
+    """
+
+    freqs_hz: object
+    loops: tuple | None = None
+    weight: float = 1.0
+    steps_per_period: int = 256
+    n_periods: int = 3
+    method: object = "interp"
+    window: float = 0.01
+    n_steps: int = 2400
+    max_resets: float = 2.0
+    depth: float = 1.0
+    window_method: object = None
+    settle: int = 0
+    name: str = "chatter_window"
+    reference = None
+    combine = "mean"
+    temperature = 0.05
+
+    def requests(self, loops):
+        parents = TrackingTerm.requests(self, loops)
+        dt = float(self.window) / self.n_steps
+        key = timing_key(self.method if self.window_method is None else self.window_method)
+        return parents + [SimRequest(r.loop, r.omega, 0.0, dt, False, self.n_steps, key,
+                                     (r, self.steps_per_period, int(self.settle))) for r in parents]
+
+    def reduce(self, sims, p, loops):
+        vals = []
+        for out in sims[len(sims) // 2:]:
+            v = jax.nn.relu(jnp.sum(out["reset_weight"]) - self.max_resets)
+            if self.depth:
+                v = v + self.depth * excess_lobes(out["rl"][1:], out["reset"], self.max_resets)
+            vals.append(v)
+        return jnp.mean(jnp.stack(vals))
+
+    def prepared(self, loops):
+        check_int("steps_per_period", self.steps_per_period, minimum=8)
+        check_int("n_periods", self.n_periods, minimum=1)
+        check_int("n_steps", self.n_steps, minimum=8)
+        check_int("settle", self.settle, minimum=0)
+        check_positive("window", self.window, unit="s")
+        for name in ("max_resets", "depth"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(float(v)) and v >= 0):
+                raise ValueError(f"ResetWindowTerm {name} must be a number >= 0, got {v!r}")
+        timing_key(self.method)
+        if self.window_method is not None:
+            timing_key(self.window_method)
+        self.check_frequencies(loops)
         return self

@@ -291,3 +291,22 @@ def test_missing_plant_and_int_for_float(tmp_path, capsys):
     ok.write_text(_sub(_sub(text, "weight = 1.0", "weight = 1"), "target_deg = 40.0", "target_deg = 40"))
     terms = cli.load_config(ok).objective.terms
     assert terms[0].target_deg == 40.0 and isinstance(terms[0].target_deg, float) and terms[1].weight == 1.0
+
+
+def test_chatter_window_term_from_the_config(tmp_path):
+    """``type = "chatter_window"``: a ResetWindowTerm with its window keys typed as the class's; its reset
+    timing, like ``method``, a shorthand or a table; a bad value names the term and the key."""
+    base = (f"[plant]\nnum = [{WN2!r}]\nden = [1.0, {TWO_Z_WN!r}, {WN2!r}]\n[controller]\nstructure = 'paper_cloc'\n"
+            "bandwidth_hz = 100\n[params]\nzeta = 3.5\n[[terms]]\ntype = 'chatter_window'\nfreqs_hz = [1.0]\n"
+            "steps_per_period = 800\nwindow = 0.01\nn_steps = 2400\nsettle = 1\n")
+    f = tmp_path / "w.toml"
+    f.write_text(base + "window_method = {kind = 'smooth', temperature = 0.01}\n")
+    (term,) = cli.load_config(f).objective.terms
+    assert isinstance(term, cj.ResetWindowTerm)
+    assert (term.window, term.n_steps, term.settle, term.steps_per_period) == (0.01, 2400, 1, 800)
+    assert repr(term.window_method) == "Smoothed(temperature=0.01)"
+    f.write_text(base + "window_method = 'interp'\n")
+    assert cli.load_config(f).objective.terms[0].window_method == "interp"
+    f.write_text(base.replace("window = 0.01", "window = -0.01"))
+    with pytest.raises(cli._Bad, match=r"\[\[terms\]\] #1 \(type 'chatter_window'\).*window must be > 0"):
+        cli.load_config(f)

@@ -74,7 +74,7 @@ def _term_classes() -> dict:
 
     return {"phase_slope": cj.PhaseSlopeTerm, "phase_margin": cj.PhaseMarginTerm, "df_tracking": cj.DFTrackingTerm,
             "stability": cj.StabilityTerm, "tracking": cj.TrackingTerm, "step": cj.StepTerm,
-            "chatter": cj.ChatterTerm}
+            "chatter": cj.ChatterTerm, "chatter_window": cj.ResetWindowTerm}
 
 
 # ----------------------------------------------------------------------------- typed values
@@ -428,11 +428,11 @@ def _term_value(w: _Where, key, annotation: str, v):
     """A TOML value as the term's keyword argument of that annotation (typed: no silent casts)."""
     from .. import as_timing
 
-    if key == "method":
+    if key in ("method", "window_method"):
         if isinstance(v, dict):
             w.keys(v, ("kind", "temperature"), required=("kind",))
-            kind = w.string("method.kind", v["kind"])
-            temp = w.real("method.temperature", v["temperature"]) if "temperature" in v else None
+            kind = w.string(f"{key}.kind", v["kind"])
+            temp = w.real(f"{key}.temperature", v["temperature"]) if "temperature" in v else None
             try:
                 return as_timing(kind, temp)
             except ValueError as exc:

@@ -484,7 +484,8 @@ def _term_settings(t) -> dict:
 
     d = {}
     for k in ("target_deg", "freqs_hz", "t_end", "n_steps", "steps_per_period", "n_periods", "method", "kind",
-              "omega_l", "omega_h", "beta", "reference", "combine", "temperature"):
+              "omega_l", "omega_h", "beta", "reference", "combine", "temperature", "max_resets", "depth", "window",
+              "window_method", "settle"):
         if hasattr(t, k):
             v = getattr(t, k)
             if isinstance(v, ResetTiming):
