@@ -27,7 +27,7 @@ def main(argv=None) -> int:
 
     import cloc_jax
     from cloc_jax._checkpoint import atomic_write_json, read_json
-    from cloc_jax.paper.tradeoffs import BUILTIN_TRADEOFFS, TRADEOFF_DESIGNS
+    from cloc_jax.paper.tradeoffs import BUILTIN_TRADEOFFS, TRADEOFF_DESIGNS, tradeoff_run_kw
     from cloc_jax.paper.tuning import measure_paper_loops, paper_cloc_builder
 
     from ._harness import machine_info
@@ -50,8 +50,8 @@ def main(argv=None) -> int:
             print(f"[tune_paper_tradeoffs] {name}: step {step}/{steps} loss {loss:.6g} "
                   f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-        res = cloc_jax.tune_paper_cloc(args.steps, stage="simulated", weights=weights, measure=False,
-                                       callback=progress, seed=seed)
+        res = cloc_jax.tune_paper_cloc(args.steps, stage="simulated", measure=False, callback=progress, seed=seed,
+                                       **tradeoff_run_kw(name))
         t1 = time.perf_counter()
         measured = measure_paper_loops(paper_cloc_builder()(res["params"]))
         keep = ("params", "start", "loss", "start_loss", "terms", "start_terms", "history", "steps", "status", "free",

@@ -278,13 +278,16 @@ def test_paper_objective_record_is_json():
     rec = [dict(name=t.name, weight=t.weight, **_term_settings(t)) for t in obj.terms]
     back = json.loads(json.dumps(rec, allow_nan=False))
     by_name = {r["name"]: r for r in back}
-    assert set(by_name) == {"tracking", "peak", "step", "step_pid", "chatter", "stability", "phase_margin"}
+    assert set(by_name) == {"tracking", "peak", "step", "step_pid", "chatter", "chatter_window", "stability",
+                            "phase_margin"}
     assert by_name["step_pid"]["method"] == "Smoothed(temperature=1)"
     assert by_name["step_pid"]["reference"] == {"50": 0.55, "100": 0.41, "200": 0.42}
-    assert by_name["step_pid"]["combine"] == "softmax"
-    # tracking_pid: only with a reference and a weight (0 by default), on the tracking term's runs
+    assert by_name["step_pid"]["combine"] == "hinge"
+    assert by_name["chatter_window"]["window_method"] == "interp" and by_name["chatter_window"]["max_resets"] == 2.0
+    # tracking_pid: only with a reference and a weight, on the tracking term's runs
     pid = {"50": (6e-5, 1e-3, 7e-3), "100": (2.5e-5, 2.8e-3, 1.8e-2), "200": (1e-5, 7e-3, 3.3e-2)}
-    assert "tracking_pid" not in {t.name for t in paper_objective(pid_reference=pid).terms}
+    assert "tracking_pid" not in {t.name for t in paper_objective(pid_reference=pid, weights={"tracking_pid": 0}).terms}
+    assert "tracking_pid" not in {t.name for t in paper_objective().terms}
     obj = paper_objective(pid_reference=pid, weights={"tracking_pid": 3.0})
     by_name = {t.name: t for t in obj.terms}
     assert by_name["tracking_pid"].weight == 3.0

@@ -27,15 +27,21 @@ from .._references import sine
 from .._reset_timing import Smoothed, as_regularization
 from .._simulate import flow_bits
 from .._tune_objective import Anneal, LoopObjective, run_requests
-from .._tune_sim_terms import ChatterTerm, StepTerm, TrackingTerm
+from .._tune_sim_terms import ChatterTerm, ResetWindowTerm, StepTerm, TrackingTerm
 from .._tune_terms import DFTrackingTerm, PhaseMarginTerm, PhaseSlopeTerm, StabilityTerm
 from .design import BANDWIDTHS_HZ, CROSSOVER_RAD_S, OMEGA_H, OMEGA_L, PAPER, paper_example
 
-__all__ = ["DEFAULT_WEIGHTS", "DF_WEIGHTS", "DF_PM_FLOORS_DEG", "paper_objective", "paper_df_objective",
+__all__ = ["DEFAULT_WEIGHTS", "SESSION12_WEIGHTS", "DF_WEIGHTS", "DF_PM_FLOORS_DEG", "paper_objective", "paper_df_objective",
            "df_sensitivity", "pid_sensitivity", "pid_step_overshoot", "pid_tracking_ratios", "printed_tracking_ratios"]
 
-DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 2.0, "chatter": 1.0, "stability": 1.0,
-                   "phase_margin": 0.02, "chatter_depth": 0.0, "tracking_pid": 0.0}
+#: The built-in result's weights (session 20): the Section V claims against the PID as constraints
+#: (``tracking_pid``, ``step_pid`` with ``pid_combine="hinge"``) and the fine-step reset windows.
+DEFAULT_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 8.0, "chatter": 1.0, "stability": 1.0,
+                   "phase_margin": 0.02, "chatter_depth": 0.0, "tracking_pid": 8.0, "chatter_window": 10.0}
+#: The weights of the built-in results of sessions 12-19 (with ``pid_combine="softmax"``), the base of
+#: the trade-off designs (:data:`cloc_jax.paper.tradeoffs.TRADEOFF_DESIGNS`).
+SESSION12_WEIGHTS = {"tracking": 4.0, "peak": 4.0, "step": 4.0, "step_pid": 2.0, "chatter": 1.0, "stability": 1.0,
+                     "phase_margin": 0.02, "chatter_depth": 0.0, "tracking_pid": 0.0, "chatter_window": 0.0}
 DF_WEIGHTS = {"tracking_df": 10.0, "phase_margin": 1.0, "phase_margin_floor": 1.0, "phase_slope": 0.0}
 DF_PM_FLOORS_DEG = {"50": 8.0, "200": 38.5}
 
@@ -44,7 +50,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
                     bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
                     track_hz=(1.0,), track_fractions=(0.05, 0.1), peak_fractions=(0.8, 1.0, 1.25),
                     max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None,
-                    pid_combine="softmax") -> LoopObjective:
+                    pid_combine="hinge", window_s=0.01, window_method="interp") -> LoopObjective:
     """The simulated objective of the built-in tuned CLOC (stage ``"simulated"``): every number the
     paper's Section V claims about the CLOC, simulated at the three bandwidths.
 
@@ -62,7 +68,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       sensitivity peak below the PID's;
     - ``step``: mean step overshoot, ``step_ms_at_100hz * 100/bw`` ms;
     - ``step_pid``: the same runs, each loop's overshoot divided by ``step_reference`` (the PID's,
-      :func:`pid_step_overshoot`), combined by ``pid_combine`` (default the soft maximum): every
+      :func:`pid_step_overshoot`), combined by ``pid_combine`` (default the hinge: a constraint): every
       bandwidth's overshoot below the PID's
       (the mean alone let the 50 Hz loop overshoot more than the PID while the others fell);
       left out when ``step_reference`` is None;
@@ -71,11 +77,16 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       "lower low-frequency tracking error than the PID" at every loop and frequency (the
       ``tracking`` term's soft maximum against the printed CLOC is ruled by the loops where the
       printed CLOC is far below the PID, 100 and 200 Hz, and does not see the 50 Hz loop's ratio
-      to the PID); left out when ``pid_reference`` is None or its weight is 0 (the default);
+      to the PID); left out when ``pid_reference`` is None or its weight is 0;
     - ``chatter``: resets per period above ``max_resets`` and unresolved crossings in those runs,
       plus ``weights["chatter_depth"]`` times the depth of the extra crossing pairs
       (:func:`cloc_jax._tune_sim_terms.excess_lobes`: the part with a gradient; 0 by default, as
       the built-in result was tuned);
+    - ``chatter_window``: the resets of the ``track_hz`` runs (1 Hz) in a window of ``window_s``
+      seconds around the first reset of their last period, simulated again at ``window_s / n_steps``
+      (:class:`cloc_jax.ResetWindowTerm`: at 1 Hz the runs' 1.25 ms steps hide the bursts of resets
+      a few ms after the main crossing that the hard-reset simulator sees at 1e-5 s), above
+      ``max_resets / 2`` per window, plus the depth of the extra lobes;
     - ``stability``: the base linear loops' poles left of ``-2 pi stability_margin_hz``;
     - ``phase_margin``: ``relu(target - PM_100)^2``, target the PID's DF phase margin at 100 Hz plus
       ``pm_margin_deg``.
@@ -97,8 +108,8 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         Added to the PID's margin for the default target; default 0.8.
     weights : mapping, optional
         Overrides of :data:`DEFAULT_WEIGHTS` (keys ``tracking, peak, step, step_pid, chatter,
-        stability, phase_margin, tracking_pid``, and ``chatter_depth``, a factor inside the chatter
-        term).
+        stability, phase_margin, tracking_pid, chatter_window``, and ``chatter_depth``, a factor inside
+        the chatter term).
     bandwidths_hz : tuple
         The loops' bandwidths (default 50, 100, 200).
     n_steps : int
@@ -119,8 +130,15 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         The reset-smoothing schedule (above).
     pid_combine : str
         How the terms against the PID (``step_pid``, ``tracking_pid``) combine their runs:
-        ``"softmax"`` (default: the worst run leads, and every improvement pays) or ``"hinge"``
-        (constraints: each run costs what it exceeds the PID's value by, nothing once below it).
+        ``"hinge"`` (default: constraints, each run costs what it exceeds the PID's value by,
+        nothing once below it) or ``"softmax"`` (the worst run leads, and every improvement pays;
+        the built-in results of sessions 12-19 and the trade-off designs).
+    window_s : float
+        Length of the ``chatter_window`` term's windows, s, > 0; default 0.01.
+    window_method : ResetTiming or str
+        Reset timing of those windows; default ``"interp"`` (the hard reset, as the measurements:
+        a cold :class:`cloc_jax.Smoothed` fades the near-tangent re-crossings these loops make,
+        :class:`cloc_jax.ResetWindowTerm`); ``None``: the annealed timing of the other runs.
 
     Returns
     -------
@@ -160,6 +178,11 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
                      combine=pid_combine, temperature=temperature, name="step_pid")]),
         ChatterTerm(both, loops=tuple(keys), weight=w["chatter"], steps_per_period=spp, n_periods=track_periods,
                     method=smooth, max_resets=max_resets, depth=w["chatter_depth"]),
+        *([] if w["chatter_window"] == 0 else [
+            ResetWindowTerm({k: tuple(float(f) for f in track_hz) for k in keys}, loops=tuple(keys),
+                            weight=w["chatter_window"], steps_per_period=spp, n_periods=track_periods, method=smooth,
+                            window=float(window_s), n_steps=n_steps, max_resets=max_resets / 2, depth=1.0,
+                            window_method=window_method)]),
         StabilityTerm(margin=2 * np.pi * float(stability_margin_hz), scale=2 * np.pi, weight=w["stability"]),
         PhaseMarginTerm(float(pm_target_deg), "100", CROSSOVER_RAD_S, weight=w["phase_margin"]),
     ]

@@ -14,12 +14,14 @@ from __future__ import annotations
 import os
 
 from .._checkpoint import read_json
+from .objectives import SESSION12_WEIGHTS
 from .tuned import tuned_params
 
-__all__ = ["TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs"]
+__all__ = ["TRADEOFF_BASE", "TRADEOFF_DESIGNS", "BUILTIN_TRADEOFFS", "load_tradeoffs", "tradeoff_run_kw"]
 
 #: name -> (the target it favours, the weights of :func:`cloc_jax.paper.objectives.paper_objective`
-#: that differ from :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`, the seed). Same steps and
+#: that differ from :data:`cloc_jax.paper.objectives.SESSION12_WEIGHTS`, the seed; the objective's
+#: ``pid_combine="softmax"``: the built-in objective of sessions 12-19, :data:`TRADEOFF_BASE`). Same steps and
 #: learning rate as the built-in result; ``few_resets_seed3`` is the built-in run's objective with
 #: another seed (the run's outcome depends on its start: the four starts of seed 3 end with few
 #: resets and low overshoot, at the price of tracking); ``chatter_depth`` adds the depth of the
@@ -40,6 +42,18 @@ TRADEOFF_DESIGNS = {
                           "the built-in run (the chatter depth with the tracking and PID-overshoot terms "
                           "weighted up)", {"chatter_depth": 10.0, "tracking": 8.0, "step_pid": 6.0}, 0),
 }
+
+#: What the trade-off runs pass to :func:`cloc_jax.tune_paper_cloc` besides a design's weights: the
+#: objective they were tuned with (sessions 12-19's built-in one; the built-in result moved on in session
+#: 20, :data:`cloc_jax.paper.objectives.DEFAULT_WEIGHTS`).
+TRADEOFF_BASE = dict(weights=SESSION12_WEIGHTS, objective_kw={"pid_combine": "softmax", "window_s": 0.01})
+
+
+def tradeoff_run_kw(name: str) -> dict:
+    """``weights`` (every term's) and ``objective_kw`` of design ``name``'s run."""
+    _, weights, _ = TRADEOFF_DESIGNS[name]
+    return dict(weights=dict(TRADEOFF_BASE["weights"], **weights), objective_kw=dict(TRADEOFF_BASE["objective_kw"]))
+
 
 #: Path of the trade-off designs shipped with the package (module docstring).
 BUILTIN_TRADEOFFS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data",
