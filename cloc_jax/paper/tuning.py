@@ -340,7 +340,9 @@ def tune_paper_cloc(steps: int | None = None, *, stage: str = "df", learning_rat
         Term weights overriding the stage's defaults: :data:`DF_WEIGHTS` (keys
         ``tracking_df, phase_margin, phase_margin_floor, phase_slope``; other keys are a
         ValueError) or :data:`DEFAULT_WEIGHTS` (``tracking, peak, step, step_pid, chatter,
-        stability, phase_margin, tracking_pid`` and the chatter term's factor ``chatter_depth``).
+        stability, phase_margin, tracking_pid, chatter_window`` and the chatter term's factor
+        ``chatter_depth``); ``objective_kw={"pid_combine": "softmax"}`` with
+        :data:`cloc_jax.paper.objectives.SESSION12_WEIGHTS` is the objective of sessions 12-19.
     pm_target_deg : float, optional
         Target DF phase margin at 100 Hz, degrees; default the PID's DF phase margin at
         100 Hz (:func:`cloc_jax.phase_margin`) plus 0.8 deg.
