@@ -188,6 +188,14 @@ class TrackingTerm(FrequencySet):
         return self
 
 
+def _check_nonnegative(term, *names) -> None:
+    """Each named field of ``term`` a finite number >= 0, else a ValueError naming the term and field."""
+    for name in names:
+        v = getattr(term, name)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)) and v >= 0):
+            raise ValueError(f"{type(term).__name__} {name} must be a number >= 0, got {v!r}")
+
+
 #: Lobes of the reset signal a period holds at most, for :func:`excess_lobes` (static).
 MAX_LOBES = 32
 
@@ -296,10 +304,7 @@ class ChatterTerm(FrequencySet):
     def prepared(self, loops):
         check_int("steps_per_period", self.steps_per_period, minimum=8)
         check_int("n_periods", self.n_periods, minimum=1)
-        if not (math.isfinite(float(self.max_resets)) and self.max_resets >= 0):
-            raise ValueError(f"ChatterTerm max_resets must be a number >= 0, got {self.max_resets!r}")
-        if not (math.isfinite(float(self.depth)) and self.depth >= 0):
-            raise ValueError(f"ChatterTerm depth must be a number >= 0, got {self.depth!r}")
+        _check_nonnegative(self, "max_resets", "depth")
         timing_key(self.method)
         self.check_frequencies(loops)
         return self
@@ -538,10 +543,7 @@ class ResetWindowTerm(FrequencySet):
         check_int("n_steps", self.n_steps, minimum=8)
         check_int("settle", self.settle, minimum=0)
         check_positive("window", self.window, unit="s")
-        for name in ("max_resets", "depth"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(float(v)) and v >= 0):
-                raise ValueError(f"ResetWindowTerm {name} must be a number >= 0, got {v!r}")
+        _check_nonnegative(self, "max_resets", "depth")
         timing_key(self.method)
         if self.window_method is not None:
             timing_key(self.window_method)

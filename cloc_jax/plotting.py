@@ -540,7 +540,8 @@ def plot_tuner_history(history, *, ax=None, label=None, log=True, terms=True, **
         Legend label of the total loss (default ``"loss"`` when terms are drawn).
     log : bool
         Log scale of the loss axis (default; a linear axis when the total loss is not > 0
-        throughout). Term values <= 0 cannot be drawn on it and are left out.
+        throughout). Term values <= 0 cannot be drawn on it and are left out (a term with none
+        above 0 is listed in the legend only).
     terms : bool
         Draw the loss terms (default True).
     **line_kw
@@ -585,7 +586,11 @@ def plot_tuner_history(history, *, ax=None, label=None, log=True, terms=True, **
         unit = None if weighted else _TERM_UNITS.get(name)  # weighted terms are in the loss's units
         text = f"{name} [{unit}]" if unit else name
         if log and first <= 0 and final <= 0:
-            continue  # a term switched off (0 throughout) has nothing to show on a log axis
+            # nothing to place on a log axis (a term of nonzero weight that is met at both ends, e.g. a
+            # constraint): listed in the legend only, so that every term of the objective is shown
+            ax.plot([], [], color=f"C{i}", ls=":", marker="o", ms=4,
+                    label=f"{text}: {first:.3g} → {final:.3g} (not on the log axis)")
+            continue
         draw([0, last], [first, final], color=f"C{i}", ls=":", marker="o", ms=4,
              label=f"{text}: {first:.3g} → {final:.3g}")
     if log:
