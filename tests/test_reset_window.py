@@ -22,8 +22,9 @@ PLANT = cj.tf([4.0e4], [1.0, 40.0, 0.0])  # a damped mass, crossover near 30 Hz
 LOOP = cj.make_loop(PLANT, pre=cj.first_order(50.0, 2000.0), reset=cj.fore(2 * np.pi * 20.0, 0.0), kp=1.0)
 F, N_PER, WIN_STEPS = 5.0, 3, 256
 # (steps per period of the tracking run, window step = its step / refine)
+# both windows 12.5 ms: every reset of a half period (the last 8.6 ms after the first) falls in them
 COARSE = (128, 32)  # the tracking run misses a crossing pair in each half period (step 14 holds three resets)
-FINE = (1024, 8)  # the tracking run resolves every crossing
+FINE = (2048, 2)  # the tracking run resolves every crossing
 
 
 def _term(spp, refine, method="interp", **kw):
@@ -165,10 +166,10 @@ def test_a_window_needs_its_parent_among_the_requests():
 def test_settle_passes_keep_a_start_on_the_orbit_and_move_one_off_it_towards_the_fine_run():
     """The half-period map (window, exact linear flow to the next half period, sign flip): a tracking run
     that resolves every crossing is on the orbit already, and the map leaves its window alone; a coarse
-    run's start (off the orbit by its hidden pairs) is carried towards the fine run's. The windows here
-    are 25 ms long, so that they hold every reset of the half period (the map assumes none outside)."""
+    run's start (off the orbit by its hidden pairs) is carried towards the fine run's. The windows hold
+    every reset of the half period (the map assumes none outside)."""
     lb = {"loop": jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], LOOP)}
-    for (spp, refine), moved in (((1024, 2), False), ((128, 16), True)):
+    for (spp, refine), moved in ((FINE, False), (COARSE, True)):
         parent, window, fine = _runs(spp, refine)
         reqs = _term(spp, refine, settle=1).requests({"loop": LOOP})
         obj = cj.LoopObjective((_term(spp, refine),)).prepared({"loop": LOOP})
