@@ -266,8 +266,9 @@ def tradeoffs_section(report: dict) -> list:
     names = [n for n in designs if n != "pid"]
     L = ["## Tuning targets and trade-offs\n",
          "Each design measured with the hard-reset simulator at 50/100/200 Hz (sources below); a cell is "
-         "'yes'/'no' and the measured value. Trade-off designs: the built-in tuning run with one term "
-         "weighted up, or with another seed (`cloc_jax.paper.tradeoffs`).\n",
+         "'yes'/'no' and the measured value. Trade-off designs: the built-in tuning run of sessions 12-19 (its "
+         "objective, `cloc_jax.paper.tradeoffs.TRADEOFF_BASE`) with one term weighted up, or with another seed "
+         "(`cloc_jax.paper.tradeoffs`).\n",
          "| target | " + " | ".join(escape(designs[n]["label"]) for n in names) + " |",
          "|---|" + "---|" * len(names)]
     for tid, row in targets.items():
