@@ -158,34 +158,33 @@ def run_requests(loops_b: Mapping[str, Loop], reqs, n_bits: int, temperature, re
                     return jnp.repeat(jnp.asarray([getattr(r, field) for r in rs], dtype), S)
 
                 omega, phase, dt, warm = per("omega"), per("phase"), per("dt"), per("warm", bool)
-                B = omega.shape[0]
-                x0, amplitude = None, jnp.ones(B)
                 if zoom_pass:
                     starts = [zoom_start(out[reqs.index(r.zoom[0])], r) for r in rs]
                     x0, amplitude, phase = (jnp.concatenate([s_[j] for s_ in starts], axis=0) for j in range(3))
-                refs = Reference(amplitude, omega, phase, None, kind="sine")
-                if x0 is None:
-                    x0 = jax.vmap(_bls_start)(stacked, omega, warm)
+                else:
+                    x0, amplitude = jax.vmap(_bls_start)(stacked, omega, warm), jnp.ones(omega.shape[0])
                 kind, t0 = rs[0].method
                 if kind == "smooth":
                     timing = Smoothed(t0 if temperature is None else temperature)
                 else:
                     timing = as_timing(kind)
-                for _ in range(rs[0].zoom[2] if zoom_pass else 0):  # fixed-point passes towards the orbit
-                    pre = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
-                                         n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1,
-                                         return_states=True)
-                    z = next_half_period(stacked, omega, dt * rs[0].n_steps, pre.states[:, -1])
-                    x0, amplitude, phase = split_state(z)
+
+                def simulate(x0, amplitude, phase, return_states):
+                    # block=1: every step on its own. The block path makes the paper's 3-bandwidth value-and-gradient
+                    # (4 starts) slower: 4.8 s against 1.7-2.1 s a call in session 8 (3.64 against 2.52 s in session
+                    # 7), the value no faster (python -m benchmarks.tune_step_cost 50,100,200 4; the runs of 2400 steps
+                    # cross in about half of the steps, so most blocks also run step by step). Cause in reverse mode
+                    # not measured
                     refs = Reference(amplitude, omega, phase, None, kind="sine")
+                    return simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
+                                          n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1,
+                                          return_states=return_states)
+
+                for _ in range(rs[0].zoom[2] if zoom_pass else 0):  # fixed-point passes towards the orbit
+                    z_end = simulate(x0, amplitude, phase, True).states[:, -1]
+                    x0, amplitude, phase = split_state(next_half_period(stacked, omega, dt * rs[0].n_steps, z_end))
                 states = any(r in parents for r in rs)
-                # block=1: every step on its own. The block path makes the paper's 3-bandwidth value-and-gradient
-                # (4 starts) slower: 4.8 s against 1.7-2.1 s a call in session 8 (3.64 against 2.52 s in session 7),
-                # the value no faster (python -m benchmarks.tune_step_cost 50,100,200 4; the runs of 2400 steps cross
-                # in about half of the steps, so most blocks also run step by step). Cause in reverse mode not measured
-                sim = simulate_batch(stacked, refs, rs[0].n_steps, dt, method=timing, regularization=regularization,
-                                     n_bits=n_bits, checkpoint=False, delay=0.0, x0=x0, stacked=True, block=1,
-                                     return_states=states)
+                sim = simulate(x0, amplitude, phase, states)
                 weight = jnp.where(sim.reset, sim.reset_weight, 0.0)
                 fields = dict(t=sim.t, e=sim.e, r=sim.r, y=sim.y, dy=sim.dy, reset=sim.reset, reset_weight=weight,
                               n_extra=sim.n_extra, rl=sim.reset_signal)

@@ -13,12 +13,12 @@ the same settings).
 - :class:`StepTerm`: step overshoot ``max(y_peak - 1, 0)`` (Hermite-refined peak) or ``ln ITAE``;
 - :class:`ChatterTerm`: resets per period of steady sine tracking above the two the describing
   function assumes, and crossings the steps could not resolve: a design may not buy its numbers
-  with chattering.
+  with chattering. With :class:`cloc_jax.Smoothed` timing the reset count is the sum of the
+  blend weights (differentiable: a graze pair fades in); with hard resets a count.
 - :class:`ResetWindowTerm`: the same count in a short window around the first reset of the last
   period, simulated again at a fine step from the tracking run's state there (a zoom): at low
   frequencies the tracking runs' steps (1.25 ms at 1 Hz) hide the bursts of resets that the
-  reset-induced transient produces a few ms after the main crossing. With :class:`cloc_jax.Smoothed` timing the reset count is the sum of the
-  blend weights (differentiable: a graze pair fades in); with hard resets a count.
+  reset-induced transient produces a few ms after the main crossing.
 
 Reset timing (``method``): a :class:`cloc_jax.ResetTiming` or its shorthand; a
 :class:`cloc_jax.Smoothed` temperature is annealed by the objective when it has an
@@ -181,11 +181,17 @@ class TrackingTerm(FrequencySet):
         return combine_values(jnp.stack(vals), self.combine, self.temperature)
 
     def prepared(self, loops):
-        check_int("steps_per_period", self.steps_per_period, minimum=8)
-        check_int("n_periods", self.n_periods, minimum=1)
-        timing_key(self.method)
-        self.check_frequencies(loops)
+        _check_tracking_runs(self, loops)
         return self
+
+
+def _check_tracking_runs(term, loops) -> None:
+    """The settings of a term's sine-tracking runs (:class:`TrackingTerm` and the terms that read its
+    runs): step and period counts, reset timing, frequencies (and references) against the loops."""
+    check_int("steps_per_period", term.steps_per_period, minimum=8)
+    check_int("n_periods", term.n_periods, minimum=1)
+    timing_key(term.method)
+    term.check_frequencies(loops)
 
 
 def _check_nonnegative(term, *names) -> None:
@@ -302,11 +308,8 @@ class ChatterTerm(FrequencySet):
         return jnp.mean(jnp.stack(vals))
 
     def prepared(self, loops):
-        check_int("steps_per_period", self.steps_per_period, minimum=8)
-        check_int("n_periods", self.n_periods, minimum=1)
+        _check_tracking_runs(self, loops)
         _check_nonnegative(self, "max_resets", "depth")
-        timing_key(self.method)
-        self.check_frequencies(loops)
         return self
 
 
@@ -538,14 +541,11 @@ class ResetWindowTerm(FrequencySet):
         return jnp.mean(jnp.stack(vals))
 
     def prepared(self, loops):
-        check_int("steps_per_period", self.steps_per_period, minimum=8)
-        check_int("n_periods", self.n_periods, minimum=1)
+        _check_tracking_runs(self, loops)
         check_int("n_steps", self.n_steps, minimum=8)
         check_int("settle", self.settle, minimum=0)
         check_positive("window", self.window, unit="s")
         _check_nonnegative(self, "max_resets", "depth")
-        timing_key(self.method)
         if self.window_method is not None:
             timing_key(self.window_method)
-        self.check_frequencies(loops)
         return self

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jit_call import jit_call
+from mode_programs import mode_programs
 
 import cloc_jax as cj
 from cloc_jax._reset_timing import as_regularization
@@ -118,14 +119,7 @@ def _smoothed():
     spp, refine = COARSE
     term = _term(spp, refine, method=cj.Smoothed(1.0), max_resets=0.0, depth=1.0, window_method="interp")
     fn = cj.loop_objective_function(LOOP, cj.LoopObjective((term,)), {"kp": 1.0, "gamma": 0.2})
-
-    def total_twice(u, T):
-        tot = fn.objective.total(fn.values(u, T))
-        return tot, tot
-
-    fwd = jax.jit(jax.jacfwd(total_twice, has_aux=True))
-    rev = jax.jit(jax.grad(lambda u, T: fn.objective.total(fn.values(u, T))))
-    return fn, (lambda u, T: fwd(u, T)[1]), rev, (lambda u, T: fwd(u, T)[0])
+    return (fn, *mode_programs(fn))
 
 
 @pytest.mark.parametrize("T", [0.01, 1.0])

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from compile_counter import backend_compiles
 from jit_call import jit_call
+from mode_programs import mode_programs
 
 import cloc_jax as cj
 from cloc_jax._references import Reference
@@ -57,18 +58,10 @@ def test_reverse_equals_forward_mode_for_hard_strategies(method):
 
 @functools.cache
 def _smoothed():
-    """The smoothed objective's value, gradient (reverse) and Jacobian (forward), temperature an input: one
-    compile each for every temperature. The value is the forward program's primal (its aux): the central
-    differences evaluate that program, so the value alone needs no program of its own."""
+    """The smoothed objective's value, gradient (reverse) and Jacobian (forward), temperature an input
+    (:func:`mode_programs`: one compile each for every temperature)."""
     fn = cj.loop_objective_function(LOOP, _objective(cj.Smoothed(1.0)), PARAMS)
-
-    def total_twice(u, T):
-        tot = _total(fn, u, T)
-        return tot, tot
-
-    fwd_and_value = jax.jit(jax.jacfwd(total_twice, has_aux=True))
-    return (fn, lambda u, T: fwd_and_value(u, T)[1], jax.jit(jax.grad(lambda u, T: _total(fn, u, T))),
-            lambda u, T: fwd_and_value(u, T)[0])
+    return (fn, *mode_programs(fn))
 
 
 @pytest.mark.parametrize("T", [0.01, 0.1, 1.0])
