@@ -295,6 +295,24 @@ def test_paper_objective_record_is_json():
     assert _term_settings(by_name["tracking_pid"])["reference"] == {k: list(v) for k, v in pid.items()}
 
 
+def test_paper_objective_windows_at_fractions_of_the_bandwidth_zoom_into_the_tracking_runs():
+    """``window_fractions`` adds reset windows at those fractions of each bandwidth, on the
+    tracking term's own runs (the same frequencies, bit for bit, so the parents are shared);
+    a fraction the tracking term does not run is refused by name."""
+    from cloc_jax.paper.objectives import paper_objective
+
+    by_name = {t.name: t for t in paper_objective().terms}
+    assert {k: tuple(v) for k, v in by_name["chatter_window"].freqs_hz.items()} == {k: (1.0,) for k in ("50", "100", "200")}
+    by_name = {t.name: t for t in paper_objective(window_fractions=(0.05, 0.1)).terms}
+    win, trk = by_name["chatter_window"].freqs_hz, by_name["tracking"].freqs_hz
+    assert {k: tuple(v) for k, v in win.items()} == {k: tuple(v) for k, v in trk.items()}
+    assert tuple(win["100"]) == (1.0, 5.0, 10.0)
+    by_name = {t.name: t for t in paper_objective(window_fractions=(0.1,)).terms}
+    assert tuple(by_name["chatter_window"].freqs_hz["200"]) == (1.0, 20.0)
+    with pytest.raises(ValueError, match=r"window_fractions.*0\.2"):
+        paper_objective(window_fractions=(0.2,))
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(patience=0), "patience"),
     (dict(tol=-1.0), "tol"),

@@ -50,7 +50,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
                     bandwidths_hz=BANDWIDTHS_HZ, n_steps=2400, track_periods=3, step_ms_at_100hz=30.0,
                     track_hz=(1.0,), track_fractions=(0.05, 0.1), peak_fractions=(0.8, 1.0, 1.25),
                     max_resets=4.0, stability_margin_hz=2.0, temperature=0.05, anneal=None,
-                    pid_combine="hinge", window_s=0.01, window_method="interp") -> LoopObjective:
+                    pid_combine="hinge", window_s=0.01, window_method="interp", window_fractions=()) -> LoopObjective:
     """The simulated objective of the built-in tuned CLOC (stage ``"simulated"``): every number the
     paper's Section V claims about the CLOC, simulated at the three bandwidths.
 
@@ -82,7 +82,8 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
       plus ``weights["chatter_depth"]`` times the depth of the extra crossing pairs
       (:func:`cloc_jax._tune_sim_terms.excess_lobes`: the part with a gradient; 0 by default, as
       the built-in result was tuned);
-    - ``chatter_window``: the resets of the ``track_hz`` runs (1 Hz) in a window of ``window_s``
+    - ``chatter_window``: the resets of the ``track_hz`` runs (1 Hz; and ``window_fractions`` of each
+      bandwidth) in a window of ``window_s``
       seconds around the first reset of their last period, simulated again at ``window_s / n_steps``
       (:class:`cloc_jax.ResetWindowTerm`: at 1 Hz the runs' 1.25 ms steps hide the bursts of resets
       a few ms after the main crossing that the hard-reset simulator sees at 1e-5 s), above
@@ -139,6 +140,11 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         Reset timing of those windows; default ``"interp"`` (the hard reset, as the measurements:
         a cold :class:`cloc_jax.Smoothed` fades the near-tangent re-crossings these loops make,
         :class:`cloc_jax.ResetWindowTerm`); ``None``: the annealed timing of the other runs.
+    window_fractions : tuple
+        Fractions of each bandwidth (each one of ``track_fractions``) where the ``chatter_window``
+        term zooms in too, beside ``track_hz``; default ``()``: the 1 Hz runs only. ``(0.05, 0.1)``
+        also windows the bw/20 and bw/10 runs, whose re-crossing pairs 2-3 ms after the main reset
+        the tracking runs resolve but the ``chatter`` term (no gradient in its count) did not hold back.
 
     Returns
     -------
@@ -162,6 +168,12 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
            for k, b in zip(keys, bandwidths_hz)}
     peak = {k: tuple(fr * float(b) for fr in peak_fractions) for k, b in zip(keys, bandwidths_hz)}
     both = {k: low[k] + peak[k] for k in keys}
+    unmatched = set(float(fr) for fr in window_fractions) - set(float(fr) for fr in track_fractions)
+    if unmatched:
+        raise ValueError(f"window_fractions: {sorted(unmatched)} not among track_fractions={tuple(track_fractions)} "
+                         "(a window zooms into a tracking run of the tracking term)")
+    windows = {k: tuple(float(f) for f in track_hz) + tuple(float(fr) * float(b) for fr in window_fractions)
+               for k, b in zip(keys, bandwidths_hz)}
     terms = [
         TrackingTerm(low, loops=tuple(keys), weight=w["tracking"], steps_per_period=spp, n_periods=track_periods,
                      method=smooth, reference=reference, combine="softmax", temperature=temperature),
@@ -179,7 +191,7 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
         ChatterTerm(both, loops=tuple(keys), weight=w["chatter"], steps_per_period=spp, n_periods=track_periods,
                     method=smooth, max_resets=max_resets, depth=w["chatter_depth"]),
         *([] if w["chatter_window"] == 0 else [
-            ResetWindowTerm({k: tuple(float(f) for f in track_hz) for k in keys}, loops=tuple(keys),
+            ResetWindowTerm(windows, loops=tuple(keys),
                             weight=w["chatter_window"], steps_per_period=spp, n_periods=track_periods, method=smooth,
                             window=float(window_s), n_steps=n_steps, max_resets=max_resets / 2, depth=1.0,
                             window_method=window_method)]),
