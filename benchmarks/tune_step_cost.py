@@ -1,6 +1,6 @@
 """Cost of one optimizer step of the paper's simulated tuning objective: value and value-and-gradient.
 
-    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS] [--peer] [--forward]   # e.g. 50,100,200 1,4
+    python -m benchmarks.tune_step_cost [BANDWIDTHS_HZ] [STARTS] [--peer] [--forward] [--windows]   # e.g. 50,100,200 1,4
 
 The objective is ``tune_paper_cloc(stage="simulated")``'s (:func:`cloc_jax.paper.tuning.paper_tuning_problem`)
 as a function of the tuner's unconstrained coordinates (:func:`cloc_jax.loop_objective_function`),
@@ -18,6 +18,11 @@ the largest difference of the results.
 of that parameter at every start at once, vmapped: ``P`` tangents for ``S`` starts), compiled in
 the same process and timed interleaved with reverse mode (five calls each), with the two gradients'
 largest difference per start relative to its largest component.
+
+``--windows``: the value-and-gradient of the objective with its reset windows
+(:class:`cloc_jax.ResetWindowTerm`) as shipped (at 1 Hz), without them (``chatter_window`` weight 0)
+and with windows at bw/20 and bw/10 too (``window_fractions=(0.05, 0.1)``), each compiled in the
+same process and timed interleaved (five calls each).
 """
 
 from __future__ import annotations
@@ -48,6 +53,18 @@ def _timed(f, *a, rep=3):
     return first, best
 
 
+def _interleaved(calls, rep=5):
+    """``rep`` calls of each zero-argument function in ``calls`` (name -> function), interleaved:
+    name -> list of seconds."""
+    times = {k: [] for k in calls}
+    for _ in range(rep):
+        for k, call in calls.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            times[k].append(time.perf_counter() - t0)
+    return times
+
+
 def _peer(fn, U, last):
     """Current and earlier reset derivative, one process, interleaved calls."""
     from cloc_jax import _sim_core as sc
@@ -68,12 +85,7 @@ def _peer(fn, U, last):
             sc._reset_fn, sc._RESET_POLICY = cur_fn, cur_pol
     diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(progs["earlier"][1]),
                                                                jax.tree_util.tree_leaves(progs["current"][1])))
-    times = {k: [] for k in progs}
-    for _ in range(5):
-        for k, (prog, _, _) in progs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(prog(U, last))
-            times[k].append(time.perf_counter() - t0)
+    times = _interleaved({k: (lambda prog=prog: prog(U, last)) for k, (prog, _, _) in progs.items()})
     med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
     for k in progs:
         print(f"  {k:8s} value_and_grad: first call {progs[k][2]:6.1f} s, then median {med[k]:.3f} s "
@@ -102,16 +114,12 @@ def _forward(fn, U, last):
         return tot, dtot.T
 
     progs = {"reverse": jax.jit(lambda U: fn.value_and_grad(U, last)[:2]), "forward": jax.jit(fwd)}
-    res, times = {}, {k: [] for k in progs}
+    res = {}
     for k, prog in progs.items():
         t0 = time.perf_counter()
         res[k] = jax.block_until_ready(prog(U))
         print(f"  {k:8s} value_and_grad: first call {time.perf_counter() - t0:6.1f} s", flush=True)
-    for _ in range(5):
-        for k, prog in progs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(prog(U))
-            times[k].append(time.perf_counter() - t0)
+    times = _interleaved({k: (lambda prog=prog: prog(U)) for k, prog in progs.items()})
     med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
     g_r, g_f = np.asarray(res["reverse"][1]), np.asarray(res["forward"][1])
     rel = np.max(np.abs(g_r - g_f), axis=1) / np.max(np.abs(g_r), axis=1)
@@ -121,10 +129,30 @@ def _forward(fn, U, last):
           f"apart per start (relative to the largest component) {np.array2string(rel, precision=1)}", flush=True)
 
 
+def _windows(bws, S, last):
+    """The objective with its 1 Hz reset windows, without them and with windows at bw/20 and bw/10
+    too: first call and median of five interleaved calls each, one process."""
+    variants = {"1 Hz windows (shipped)": {}, "no windows": {"weights": {"chatter_window": 0.0}},
+                "windows at 1 Hz, bw/20, bw/10": {"objective_kw": {"window_fractions": (0.05, 0.1)}}}
+    progs = {}
+    for name, kw in variants.items():
+        pr = paper_tuning_problem("simulated", bandwidths_hz=bws, **kw)
+        fn = cj.loop_objective_function(pr["builder"], pr["objective"], pr["specs"], steps=pr["steps"])
+        U = jnp.asarray(np.tile(fn.u0, (S, 1)) + 0.01 * np.random.RandomState(0).randn(S, fn.u0.size))
+        prog = jax.jit(lambda U, s, fn=fn: fn.value_and_grad(U, s))
+        t0 = time.perf_counter()
+        jax.block_until_ready(prog(U, last))
+        progs[name] = (prog, U, time.perf_counter() - t0)
+    times = _interleaved({k: (lambda prog=prog, U=U: prog(U, last)) for k, (prog, U, _) in progs.items()})
+    for k, (_, _, first) in progs.items():
+        print(f"  {k:30s} value_and_grad: first call {first:6.1f} s, then median {sorted(times[k])[2]:.3f} s "
+              f"(best {min(times[k]):.3f})", flush=True)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    peer, forward = "--peer" in argv, "--forward" in argv
-    argv = [a for a in argv if a not in ("--peer", "--forward")]
+    peer, forward, windows = "--peer" in argv, "--forward" in argv, "--windows" in argv
+    argv = [a for a in argv if a not in ("--peer", "--forward", "--windows")]
     bws = tuple(float(b) for b in (argv[0] if argv else "50,100,200").split(","))
     starts = tuple(int(s) for s in (argv[1] if len(argv) > 1 else "1,4").split(","))
     t0 = time.perf_counter()
@@ -145,6 +173,8 @@ def main(argv=None):
             _peer(fn, U, last)
         if forward:
             _forward(fn, U, last)
+        if windows:
+            _windows(bws, S, last)
 
 
 if __name__ == "__main__":
