@@ -164,16 +164,19 @@ def paper_objective(*, reference=None, peak_reference=None, step_reference=None,
     spp = n_steps // track_periods
     smooth = Smoothed(1.0)
     t_end = {k: step_ms_at_100hz * 1e-3 * 100.0 / float(b) for k, b in zip(keys, bandwidths_hz)}
-    low = {k: tuple(float(f) for f in track_hz) + tuple(fr * float(b) for fr in track_fractions)
-           for k, b in zip(keys, bandwidths_hz)}
-    peak = {k: tuple(fr * float(b) for fr in peak_fractions) for k, b in zip(keys, bandwidths_hz)}
-    both = {k: low[k] + peak[k] for k in keys}
-    unmatched = set(float(fr) for fr in window_fractions) - set(float(fr) for fr in track_fractions)
+    unmatched = {float(fr) for fr in window_fractions} - {float(fr) for fr in track_fractions}
     if unmatched:
         raise ValueError(f"window_fractions: {sorted(unmatched)} not among track_fractions={tuple(track_fractions)} "
                          "(a window zooms into a tracking run of the tracking term)")
-    windows = {k: tuple(float(f) for f in track_hz) + tuple(float(fr) * float(b) for fr in window_fractions)
-               for k, b in zip(keys, bandwidths_hz)}
+
+    def at(hz, fractions):
+        """Loop name -> ``hz`` followed by ``fractions`` of its bandwidth, Hz (one expression for every term, so
+        the window term's frequencies are the tracking term's bit for bit and their runs are shared)."""
+        return {k: tuple(float(f) for f in hz) + tuple(float(fr) * float(b) for fr in fractions)
+                for k, b in zip(keys, bandwidths_hz)}
+
+    low, peak, windows = at(track_hz, track_fractions), at((), peak_fractions), at(track_hz, window_fractions)
+    both = {k: low[k] + peak[k] for k in keys}
     terms = [
         TrackingTerm(low, loops=tuple(keys), weight=w["tracking"], steps_per_period=spp, n_periods=track_periods,
                      method=smooth, reference=reference, combine="softmax", temperature=temperature),
