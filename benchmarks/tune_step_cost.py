@@ -21,8 +21,9 @@ largest difference per start relative to its largest component.
 
 ``--windows``: the value-and-gradient of the objective with its reset windows
 (:class:`cloc_jax.ResetWindowTerm`) as shipped (at 1 Hz), without them (``chatter_window`` weight 0)
-and with windows at bw/20 and bw/10 too (``window_fractions=(0.05, 0.1)``), each compiled in the
-same process and timed interleaved (five calls each).
+and with windows at bw/20 and bw/10 too (``window_fractions=(0.05, 0.1)``), compiled in the same
+process (the shipped one is the program timed above, its first call the one printed there) and timed
+interleaved (five calls each).
 """
 
 from __future__ import annotations
@@ -129,24 +130,31 @@ def _forward(fn, U, last):
           f"apart per start (relative to the largest component) {np.array2string(rel, precision=1)}", flush=True)
 
 
-def _windows(bws, S, last):
-    """The objective with its 1 Hz reset windows, without them and with windows at bw/20 and bw/10
-    too: first call and median of five interleaved calls each, one process."""
-    variants = {"1 Hz windows (shipped)": {}, "no windows": {"weights": {"chatter_window": 0.0}},
+def _starts(fn, S):
+    """``S`` starts 0.01 around the printed CLOC in the tuner's coordinates (the same for every objective
+    of the same parameters)."""
+    return jnp.asarray(np.tile(fn.u0, (S, 1)) + 0.01 * np.random.RandomState(0).randn(S, fn.u0.size))
+
+
+def _windows(bws, S, last, shipped):
+    """The objective with its 1 Hz reset windows (``shipped``: main's program, its starts and its first
+    call), without them and with windows at bw/20 and bw/10 too: first call and median of five
+    interleaved calls each, one process."""
+    variants = {"no windows": {"weights": {"chatter_window": 0.0}},
                 "windows at 1 Hz, bw/20, bw/10": {"objective_kw": {"window_fractions": (0.05, 0.1)}}}
-    progs = {}
+    progs = {"1 Hz windows (shipped)": shipped}
     for name, kw in variants.items():
         pr = paper_tuning_problem("simulated", bandwidths_hz=bws, **kw)
         fn = cj.loop_objective_function(pr["builder"], pr["objective"], pr["specs"], steps=pr["steps"])
-        U = jnp.asarray(np.tile(fn.u0, (S, 1)) + 0.01 * np.random.RandomState(0).randn(S, fn.u0.size))
-        prog = jax.jit(lambda U, s, fn=fn: fn.value_and_grad(U, s))
+        prog, U = jax.jit(lambda U, s, fn=fn: fn.value_and_grad(U, s)), _starts(fn, S)
         t0 = time.perf_counter()
         jax.block_until_ready(prog(U, last))
         progs[name] = (prog, U, time.perf_counter() - t0)
     times = _interleaved({k: (lambda prog=prog, U=U: prog(U, last)) for k, (prog, U, _) in progs.items()})
     for k, (_, _, first) in progs.items():
-        print(f"  {k:30s} value_and_grad: first call {first:6.1f} s, then median {sorted(times[k])[2]:.3f} s "
-              f"(best {min(times[k]):.3f})", flush=True)
+        v = sorted(times[k])
+        print(f"  {k:30s} value_and_grad: first call {first:6.1f} s, then median {v[len(v) // 2]:.3f} s "
+              f"(best {v[0]:.3f})", flush=True)
 
 
 def main(argv=None):
@@ -164,7 +172,7 @@ def main(argv=None):
     val = jax.jit(lambda U: fn.objective.total(fn.batched_values(U, T)))
     vg = jax.jit(lambda U, s: fn.value_and_grad(U, s))
     for S in starts:
-        U = jnp.asarray(np.tile(fn.u0, (S, 1)) + 0.01 * np.random.RandomState(0).randn(S, fn.u0.size))
+        U = _starts(fn, S)
         c, t = _timed(val, U)
         print(f"S={S} value:          first call {c:6.1f} s, then {t:.3f} s", flush=True)
         c, t = _timed(vg, U, last)
@@ -174,7 +182,7 @@ def main(argv=None):
         if forward:
             _forward(fn, U, last)
         if windows:
-            _windows(bws, S, last)
+            _windows(bws, S, last, (vg, U, c))
 
 
 if __name__ == "__main__":
